@@ -41,6 +41,7 @@ from pydrake.solvers import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
+from docking.collocation import HermiteSimpson
 from docking.dynamics import (
     DELTA,
     FX,
@@ -58,12 +59,9 @@ from docking.dynamics import (
     VehicleParams,
     X,
     Y,
-    dynamics_components,
-    travel_rate,
     vehicle_dynamics,
 )
 from docking.guess import engagement_pose, kinematic_guess, reachability
-from docking.scalar import Jet
 from models.errors import RlpfDockError
 from models.frames import Pose2, wrap_angle
 from models.vehicle import VehicleSpec
@@ -132,10 +130,11 @@ class OcpSettings:
     accuracy_pos: float = 0.01  # m, largest accepted estimated end error of the integrated plan
     accuracy_yaw: float = np.radians(0.2)  # rad
     accuracy_substeps: int = 8  # RK4 steps per segment for the error estimate
-    # warm re-solves: "nlp" (the NLP solver from the warm start) or "gn-sqp" (the hand-written
-    # Gauss-Newton SQP of docking/sqp.py first, NLP fallback): on bench ocp at N = 40 it gave a
-    # 13% lower median but a worse p99, so it is opt-in
-    warm_method: str = "nlp"
+    # "ipm": the exact-Hessian interior-point solver of docking/ipm.py first, the NLP solver
+    # (``solver``) as the fallback when it does not converge; "nlp": the NLP solver only
+    cold_method: str = "nlp"
+    warm_method: str = "ipm"
+    ipm_max_iter: int = 60
 
 
 @dataclass
@@ -152,7 +151,7 @@ class DockingPlan:
     pallet: Pose2
     start: np.ndarray
     target: Pose2
-    solver: str  # method: "snopt", "ipopt", "gn-sqp" (warm) or "gn-sqp+snopt" (fallback)
+    solver: str  # method: "ipm", "snopt", "ipopt" or "ipm+snopt" / "ipm+ipopt" (fallback)
     solve_time: float  # s, wall time of the solver call
     python_time: float  # s, spent in the Python constraint callbacks during the solve
     iterations: int | None = None  # major iterations when the solver reports them
@@ -203,15 +202,17 @@ class DockingOcp:
         st = self.settings
         if int(st.knots) != st.knots or st.knots < 4 or st.knots > 400:
             raise DockingInputError(f"knots must be an integer in [4, 400], got {st.knots}")
-        if st.warm_method not in ("gn-sqp", "nlp"):
-            raise DockingInputError(
-                f"warm_method must be 'gn-sqp' or 'nlp', got {st.warm_method!r}")
+        for name in ("cold_method", "warm_method"):
+            if getattr(st, name) not in ("ipm", "nlp"):
+                raise DockingInputError(
+                    f"{name} must be 'ipm' or 'nlp', got {getattr(st, name)!r}")
         if st.solver not in ("snopt", "ipopt"):
             raise DockingInputError(f"solver must be 'snopt' or 'ipopt', got {st.solver!r}")
         if not 0.0 <= st.entry_speed <= spec.docking_speed_max:
             raise DockingInputError(
                 f"entry speed must be in [0, {spec.docking_speed_max}] m/s, got {st.entry_speed}")
         self.N = int(st.knots)
+        self.hs = HermiteSimpson(self.N, self.params)
         self._scales()
         self._build()
         self._solver = SnoptSolver() if st.solver == "snopt" else IpoptSolver()
@@ -220,9 +221,11 @@ class DockingOcp:
         self.solver_options = self._default_options()
         self.solver_options.update(solver_options or {})
         self._last: DockingPlan | None = None
-        self._sqp = None  # Gauss-Newton warm re-solver, built on first use
+        self._ipm = None  # the exact-Hessian interior-point solver, built on first use
         self.python_time = 0.0
         self.n_evals = 0
+        self.ipm_time_limit: float | None = None  # s, wall-clock budget of the interior point
+        self.nlp_fallback = True  # fall back to the NLP solver when the interior point fails
 
     # --- construction ---------------------------------------------------------------------------
     def _scales(self) -> None:
@@ -335,83 +338,38 @@ class DockingOcp:
         return list(zip(rows.tolist(), cols.tolist(), strict=True))
 
     # --- the defect evaluation ------------------------------------------------------------------
-    def _f_and_jac(self, zk: np.ndarray, wk: np.ndarray):
-        """f (P, 12) = d(z, s)/dt and its Jacobian (P, 12, 13) in (11 states, 2 inputs)."""
-        P = zk.shape[0]
-        seeds = Jet.seeds(np.concatenate([zk[:, :NX], wk], axis=1))
-        comps = dynamics_components(seeds[:NX], seeds[NX:], self.params)
-        comps.append(travel_rate(seeds[:NX], self.params))
-        f = np.empty((P, NZ))
-        A = np.empty((P, NZ, NX + NU))
-        for i, c in enumerate(comps):
-            if isinstance(c, Jet):
-                f[:, i] = c.v
-                A[:, i, :] = c.g
-            else:  # a plain seed passed through unchanged is a Jet too; constants otherwise
-                f[:, i] = c
-                A[:, i, :] = 0.0
-        return f, A
-
     def _make_defect(self, nseg: int):
-        N = self.N
+        """The constraint function of a chunk of nseg segments for the Drake program: the
+        scaled defects and |u r| rows, with the analytic Jacobian in the chunk's variables
+        (z of nseg+1 knots, w of nseg+1 knots, T), assembled from docking.collocation's blocks."""
         nk = nseg + 1
-        dz = 1.0 / N
         sz, sw, sT = self.sz, self.sw, self.sT
-        eye = np.eye(NZ)
         nrow = nseg * NZ + nseg
         nvar = nk * (NZ + NU) + 1
-        # column index blocks
-        zcols = np.arange(nk * NZ).reshape(nk, NZ)
-        wcols = nk * NZ + np.arange(nk * NU).reshape(nk, NU)
-        tcol = nk * (NZ + NU)
+        # chunk columns of each knot's 14 variables (z 12, w 2) and of T
+        kcols = np.concatenate([np.arange(nk * NZ).reshape(nk, NZ),
+                                nk * NZ + np.arange(nk * NU).reshape(nk, NU)], axis=1)
+        tcol = nvar - 1
         rows = np.arange(nseg * NZ).reshape(nseg, NZ)
-        col_scale = np.concatenate([np.tile(sz, nk), np.tile(sw, nk), [sT]])
+        kscale = np.concatenate([np.tile(sz, (nk, 1)), np.tile(sw, (nk, 1))], axis=1)
         lat_rows = nseg * NZ + np.arange(nseg)
-        a_lat_scale = 1.0
-
-        def pad(Ak):  # (P, 12, 13) -> dz part (P, 12, 12) with zero s column, dw part
-            Az = np.zeros(Ak.shape[:2] + (NZ,))
-            Az[:, :, :NX] = Ak[:, :, :NX]
-            return Az, Ak[:, :, NX:]
+        r_ = rows[:, :, None]
 
         def evaluate(x: np.ndarray, with_jac: bool):
             zk = x[:nk * NZ].reshape(nk, NZ) * sz
             wk = x[nk * NZ:nk * (NZ + NU)].reshape(nk, NU) * sw
             T = x[-1] * sT
-            f, A = self._f_and_jac(zk, wk)
-            a, b = T * dz / 8.0, T * dz / 6.0
-            zc = 0.5 * (zk[:-1] + zk[1:]) + a * (f[:-1] - f[1:])
-            wc = 0.5 * (wk[:-1] + wk[1:])
-            fc, Ac = self._f_and_jac(zc, wc)
-            d = zk[1:] - zk[:-1] - b * (f[:-1] + 4.0 * fc + f[1:])
+            ev = self.hs.evaluate(zk, wk, T, with_jac)
             lat = zk[1:, U] * zk[1:, R]
-            val = np.concatenate([(d / sz).ravel(), lat / a_lat_scale])
+            val = np.concatenate([(ev["d"] / sz).ravel(), lat])
             if not with_jac:
                 return val, None
-            Az, Aw = pad(A)
-            Acz, Acw = pad(Ac)
-            # midpoint sensitivities
-            dzc_dz0 = 0.5 * eye + a * Az[:-1]
-            dzc_dz1 = 0.5 * eye - a * Az[1:]
-            dzc_dw0 = a * Aw[:-1]
-            dzc_dw1 = -a * Aw[1:]
-            dzc_dT = (dz / 8.0) * (f[:-1] - f[1:])
-            dfc_dz0 = Acz @ dzc_dz0
-            dfc_dz1 = Acz @ dzc_dz1
-            dfc_dw0 = Acz @ dzc_dw0 + 0.5 * Acw
-            dfc_dw1 = Acz @ dzc_dw1 + 0.5 * Acw
-            dfc_dT = np.einsum("kij,kj->ki", Acz, dzc_dT)
             J = np.zeros((nrow, nvar))
-            r_ = rows[:, :, None]
-            J[r_, zcols[:-1][:, None, :]] = -eye - b * (Az[:-1] + 4.0 * dfc_dz0)
-            J[r_, zcols[1:][:, None, :]] = eye - b * (Az[1:] + 4.0 * dfc_dz1)
-            J[r_, wcols[:-1][:, None, :]] = -b * (Aw[:-1] + 4.0 * dfc_dw0)
-            J[r_, wcols[1:][:, None, :]] = -b * (Aw[1:] + 4.0 * dfc_dw1)
-            J[rows, tcol] = -(dz / 6.0) * (f[:-1] + 4.0 * fc + f[1:]) - 4.0 * b * dfc_dT
-            J[:nseg * NZ] /= np.tile(sz, nseg)[:, None]
-            J[lat_rows, zcols[1:, U]] = zk[1:, R] / a_lat_scale
-            J[lat_rows, zcols[1:, R]] = zk[1:, U] / a_lat_scale
-            J *= col_scale[None, :]
+            J[r_, kcols[:-1][:, None, :]] = ev["D0"] / sz[None, :, None] * kscale[:-1, None, :]
+            J[r_, kcols[1:][:, None, :]] = ev["D1"] / sz[None, :, None] * kscale[1:, None, :]
+            J[rows, tcol] = ev["DT"] / sz[None, :] * sT
+            J[lat_rows, kcols[1:, U]] = zk[1:, R] * sz[U]
+            J[lat_rows, kcols[1:, R]] = zk[1:, U] * sz[R]
             return val, J
 
         def constraint(x):
@@ -574,37 +532,47 @@ class DockingOcp:
                         f"{np.degrees(st.accuracy_yaw):.2f} deg); use more knots")
             return plan
 
-        gn_time = gn_py = 0.0
-        gn_note = ""
-        if warm and st.warm_method == "gn-sqp":
-            if self._sqp is None:
-                from docking.sqp import GaussNewtonSqp
+        ipm_time = ipm_py = 0.0
+        ipm_note = ""
+        if (st.warm_method if warm else st.cold_method) == "ipm":
+            if self._ipm is None:
+                from docking.ipm import InteriorPointSolver
 
-                self._sqp = GaussNewtonSqp(self)
+                self._ipm = InteriorPointSolver(self)
             t0 = time.perf_counter()
-            out = self._sqp.solve(x0)
-            gn_time = time.perf_counter() - t0
-            gn_py = out.eval_time
-            self.n_evals = out.iterations * len(self.defect_bindings)
+            out = self._ipm.solve(x0, warm=warm, max_iter=st.ipm_max_iter,
+                                  time_limit=self.ipm_time_limit)
+            ipm_time = time.perf_counter() - t0
+            ipm_py = out.eval_time
+            self.n_evals = out.iterations
             if out.converged:
                 plan = make_plan(out.x, PlanStatus.SUCCESS,
-                                 f"converged (Gauss-Newton SQP, {out.iterations} iterations)",
-                                 "gn-sqp", gn_time, gn_py, out.iterations)
+                                 f"converged (interior point, {out.iterations} iterations)",
+                                 "ipm", ipm_time, ipm_py, None)
+                plan.iterations = out.iterations
                 if plan.success:
                     self._last = plan
                     return plan
-                gn_note = f"; Gauss-Newton plan rejected ({plan.reason})"
+                if not self.nlp_fallback:
+                    return plan
+                ipm_note = f"; interior-point plan rejected ({plan.reason})"
             else:
-                gn_note = f"; Gauss-Newton warm re-solve fell back ({out.reason})"
+                ipm_note = f"; interior point fell back to {st.solver} ({out.reason})"
+                if not self.nlp_fallback:
+                    status = (PlanStatus.ITERATION_LIMIT if "limit" in out.reason
+                              or "no convergence" in out.reason else PlanStatus.SOLVER_FAILED)
+                    return make_plan(out.x, status,
+                                     f"interior point did not converge: {out.reason}", "ipm",
+                                     ipm_time, ipm_py, None)
         self.python_time = 0.0
         self.n_evals = 0
         t0 = time.perf_counter()
         result = self._solver.Solve(self.prog, x0, self._options())
-        solve_time = time.perf_counter() - t0 + gn_time
+        solve_time = time.perf_counter() - t0 + ipm_time
         status, reason, info, _ = self._classify(result)
-        method = st.solver if not gn_note else f"gn-sqp+{st.solver}"
-        plan = make_plan(result.GetSolution(), status, reason + gn_note, method, solve_time,
-                         self.python_time + gn_py, info)
+        method = st.solver if not ipm_note else f"ipm+{st.solver}"
+        plan = make_plan(result.GetSolution(), status, reason + ipm_note, method, solve_time,
+                         self.python_time + ipm_py, info)
         if plan.success:
             self._last = plan
         return plan
@@ -644,8 +612,8 @@ class DockingOcp:
         st_traj = plan.state_trajectory(self.params)
         in_traj = plan.input_trajectory()
         tt = np.linspace(0.0, plan.T, N * self.settings.verify_points + 1)
-        zz = np.stack([st_traj.value(t).ravel() for t in tt])
-        ww = np.stack([in_traj.value(t).ravel() for t in tt])
+        zz = st_traj.vector_values(tt).T
+        ww = in_traj.vector_values(tt).T
         later = tt > plan.T / N * 0.999  # the limits do not bind the measured start
         umax = max(sp.docking_speed_max, float(plan.start[U]))
         checks = [
@@ -695,39 +663,26 @@ class DockingOcp:
             k4 = vehicle_dynamics(z + h * k3, wb, p)
             z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         e = np.zeros((N, NZ))
-        e[:, :NX] = (z.T - plan.z[1:, :NX]) / self.sz[:NX]  # scaled local errors
-        x = np.zeros(self.prog.num_vars())
-        x[self._zidx] = plan.z / self.sz
-        x[self._widx] = plan.w / self.sw
-        x[self._tidx] = plan.T / self.sT
+        e[:, :NX] = z.T - plan.z[1:, :NX]  # local errors
+        ev = self.hs.evaluate(plan.z, plan.w, plan.T, True)
         err = np.zeros(NZ)
-        k = 0
-        for b, fn in zip(self.defect_bindings, self.defect_functions, strict=True):
-            idx = np.array(self.prog.FindDecisionVariableIndices(b.variables()))
-            _, J = fn.evaluate(x[idx], True)
-            nseg = (J.shape[0]) // (NZ + 1)
-            for j in range(nseg):
-                rows = slice(j * NZ, (j + 1) * NZ)
-                Ak = J[rows, j * NZ:(j + 1) * NZ]
-                Bk = J[rows, (j + 1) * NZ:(j + 2) * NZ]
-                err = -np.linalg.solve(Bk, Ak @ err) + e[k]
-                k += 1
-        end = err * self.sz
-        return float(np.hypot(end[X], end[Y])), float(abs(end[PSI]))
+        for k in range(N):
+            err = -np.linalg.solve(ev["D1"][k, :, :NZ], ev["D0"][k, :, :NZ] @ err) + e[k]
+        return float(np.hypot(err[X], err[Y])), float(abs(err[PSI]))
 
     def _shifted_guess(self, last: DockingPlan, z0: np.ndarray, end: np.ndarray):
         """The last plan re-sampled from the point nearest to the new start: warm start."""
         N = self.N
         traj = last.state_trajectory(self.params)
         tt = np.linspace(0.0, last.T, 8 * N + 1)
-        pts = np.stack([traj.value(t).ravel()[:2] for t in tt])
+        pts = traj.vector_values(tt)[:2].T
         i = int(np.argmin(np.hypot(*(pts - z0[:2]).T)))
         t_off = float(tt[i])
         T_new = max(last.T - t_off, self.settings.t_min)
         tk = t_off + np.linspace(0.0, 1.0, N + 1) * (last.T - t_off)
-        zg = np.stack([traj.value(t).ravel() for t in tk])
+        zg = traj.vector_values(tk).T
         wtraj = last.input_trajectory()
-        wg = np.stack([wtraj.value(t).ravel() for t in tk])
+        wg = wtraj.vector_values(tk).T
         s_all = np.interp(tk, last.t, last.z[:, S]) - np.interp(t_off, last.t, last.z[:, S])
         zg = np.concatenate([zg, s_all[:, None]], axis=1)
         # move the old end onto the new engagement pose, blending the correction along the plan

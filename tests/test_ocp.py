@@ -107,7 +107,7 @@ def test_scaled_and_unscaled_programs_agree(plan, spec):
     assert np.max(np.hypot(*(p2.z[:, :2] - plan.z[:, :2]).T)) < 0.01
 
 
-@pytest.mark.parametrize("method", ["gn-sqp", "nlp"])
+@pytest.mark.parametrize("method", ["ipm", "nlp"])
 def test_warm_resolve_updates_in_place(spec, method):
     ocp = DockingOcp(spec, OcpSettings(knots=30, warm_method=method))
     plan = ocp.solve(START, PALLET, warm_start=False)
@@ -118,7 +118,7 @@ def test_warm_resolve_updates_in_place(spec, method):
     pal = Pose2(PALLET.x + 0.03, PALLET.y - 0.02, PALLET.yaw + np.radians(0.3))
     p2 = ocp.solve(z1, pal, warm_start=True)
     assert p2.success and p2.warm
-    assert p2.solver in (("gn-sqp", "gn-sqp+snopt") if method == "gn-sqp" else ("snopt",))
+    assert p2.solver == ("ipm" if method == "ipm" else "snopt")
     chk = simulate_plan(p2, ocp.params)
     assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
     assert ocp.prog is prog and prog.num_vars() == nvars
