@@ -74,10 +74,11 @@ def f_values(zk: np.ndarray, wk: np.ndarray, params: VehicleParams) -> np.ndarra
 def contracted_hessian(y: np.ndarray, omega: np.ndarray, params: VehicleParams) -> np.ndarray:
     """H (P, 13, 13) = d^2 (omega' f) / dy^2 at the points y (P, 13) with weights omega (P, 12).
 
-    Forward differences of the exact Jet gradients omega' A along the 9 arguments f depends on
-    nonlinearly (x and y do not enter f, v_delta and v_delta_cmd enter linearly), all points
-    and directions in one Jet evaluation, symmetrized. (Second differences of the plain f
-    were tried: twice as fast, but ~3e-3 relative error.)"""
+    Only the 9 arguments f depends on nonlinearly matter (x and y do not enter f, v_delta and
+    v_delta_cmd enter linearly: their rows and columns of H are zero). Forward differences of
+    the exact Jet gradients in those 9 arguments, all points and directions in one Jet
+    evaluation, symmetrized. (Second differences of the plain f were tried: faster, but
+    ~3e-3 relative error.)"""
     P = y.shape[0]
     dirs = _HESS_DIRS
     nd = len(dirs)
@@ -85,11 +86,21 @@ def contracted_hessian(y: np.ndarray, omega: np.ndarray, params: VehicleParams) 
     yp = np.repeat(y[:, None, :], nd + 1, axis=1)  # (P, nd + 1, 13): base + perturbed
     yp[:, 1 + np.arange(nd), dirs] += step
     yp = yp.reshape(-1, NY)
-    _, A = f_and_jac(yp[:, :NX], yp[:, NX:], params)
-    gw = np.einsum("pdij,pi->pdj", A.reshape(P, nd + 1, NZ, NY), omega)  # omega' A
+    args: list = list(yp.T)
+    for i, jet in zip(dirs, Jet.seeds(yp[:, dirs]), strict=True):
+        args[i] = jet
+    comps = dynamics_components(args[:NX], args[NX:], params)
+    comps.append(travel_rate(args[:NX], params))
+    gw = np.zeros((yp.shape[0], nd))  # omega' (df/dy_dirs) at every point
+    om = np.repeat(omega, nd + 1, axis=0)
+    for i, comp in enumerate(comps):
+        if isinstance(comp, Jet):
+            gw += comp.g * om[:, i:i + 1]
+    gw = gw.reshape(P, nd + 1, nd)
+    Hd = (gw[:, 1:, :] - gw[:, :1, :]) / step[:, :, None]  # (P, nd, nd)
     H = np.zeros((P, NY, NY))
-    H[:, dirs, :] = (gw[:, 1:, :] - gw[:, :1, :]) / step[:, :, None]
-    return 0.5 * (H + H.transpose(0, 2, 1))
+    H[:, dirs[:, None], dirs[None, :]] = 0.5 * (Hd + Hd.transpose(0, 2, 1))
+    return H
 
 
 class HermiteSimpson:

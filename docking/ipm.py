@@ -94,6 +94,8 @@ class InteriorPointSolver:
                                      np.full(kt.size, self.tidx), kt, [self.tidx],
                                      ocp._zidx[1:, R], ocp._zidx[1:, U]])
         self.warm: _Warm | None = None
+        self._pattern: tuple | None = None
+        self.last_eval_time = self.last_linalg_time = float("nan")
         self.curvature_fixes = 0
         self.debug = False
         self.warm_mu = 1e-6  # initial barrier parameter of a warm start
@@ -177,10 +179,37 @@ class InteriorPointSolver:
         order.append(int(pos[self.tidx]))
         return np.array(order)
 
+    def _kkt_pattern(self, fixed: np.ndarray, Qc) -> tuple:
+        """Index maps of the KKT matrix on the free variables (fixed rows and columns drop out)
+        and its banded factorization object; cached while the fixed set stays the same."""
+        nf_all = self.nv
+        free = np.flatnonzero(~fixed)
+        nf, m = len(free), self.m
+        pos = np.full(nf_all, -1)
+        pos[free] = np.arange(nf)
+        hr, hc = pos[self.hrows], pos[self.hcols]
+        hmask = (hr >= 0) & (hc >= 0)
+        jr, jc = self.jrows, pos[self.jcols]
+        jmask = jc >= 0
+        qr, qc = pos[Qc.row], pos[Qc.col]
+        qmask = (qr >= 0) & (qc >= 0)
+        k_rows = np.concatenate([hr[hmask], qr[qmask], np.arange(nf), nf + jr[jmask], jc[jmask],
+                                 nf + np.arange(m)])
+        k_cols = np.concatenate([hc[hmask], qc[qmask], np.arange(nf), jc[jmask], nf + jr[jmask],
+                                 nf + np.arange(m)])
+        kkt = BorderedBandedKkt(k_rows, k_cols, self._stage_order(pos, nf))
+        return free, pos, hr, hc, hmask, jr, jc, jmask, qr, qc, qmask, kkt
+
     def solve(self, x0: np.ndarray, warm: bool = False, time_limit: float | None = None,
               max_iter: int | None = None) -> IpmOutcome:
-        """Solve from x0 (scaled decision vector); ``warm`` reuses the multipliers of the last
-        converged solve and starts with a small barrier parameter."""
+        """Solve from x0 (scaled decision vector); ``warm`` starts with a small barrier
+        parameter and the multipliers of the last converged solve (least-squares ones when
+        there are none). Never raises for a numerical failure: see ``reason``."""
+        out = self._solve(x0, warm, time_limit, max_iter)
+        self.last_eval_time, self.last_linalg_time = out.eval_time, out.linalg_time
+        return out
+
+    def _solve(self, x0, warm, time_limit, max_iter) -> IpmOutcome:
         t_start = time.perf_counter()
         n, nv, m = self.n, self.nv, self.m
         max_iter = self.max_iter if max_iter is None else max_iter
@@ -188,27 +217,16 @@ class InteriorPointSolver:
         fixed = lb == ub
         if fixed[self.tidx]:
             raise ValueError("the interior-point solver needs a free manoeuvre time T")
-        free = np.flatnonzero(~fixed)
+        Qc = Q.tocoo()
+        key = (fixed.tobytes(), Qc.row.tobytes(), Qc.col.tobytes())
+        if self._pattern is None or self._pattern[0] != key:
+            self._pattern = (key, self._kkt_pattern(fixed, Qc))
+        free, pos, hr, hc, hmask, jr, jc, jmask, qr, qc, qmask, kkt = self._pattern[1]
         nf = len(free)
-        pos = np.full(nv, -1)
-        pos[free] = np.arange(nf)
         hasl = np.isfinite(lb[free])
         hasu = np.isfinite(ub[free])
         lbf, ubf = lb[free], ub[free]
-        # sparsity maps onto the free variables (fixed rows/columns drop out)
-        hr, hc = pos[self.hrows], pos[self.hcols]
-        hmask = (hr >= 0) & (hc >= 0)
-        jr, jc = self.jrows, pos[self.jcols]
-        jmask = jc >= 0
-        Qc = Q.tocoo()
-        qr, qc = pos[Qc.row], pos[Qc.col]
-        qmask = (qr >= 0) & (qc >= 0)
-        k_rows = np.concatenate([hr[hmask], qr[qmask], np.arange(nf), nf + jr[jmask], jc[jmask],
-                                 nf + np.arange(m)])
-        k_cols = np.concatenate([hc[hmask], qc[qmask], np.arange(nf), jc[jmask], nf + jr[jmask],
-                                 nf + np.arange(m)])
         qvals = Qc.data[qmask]
-        kkt = BorderedBandedKkt(k_rows, k_cols, self._stage_order(pos, nf))
 
         # initial point: x0 with the slacks at u r, pushed strictly inside the bounds
         use_warm = (warm and self.warm is not None and self.warm.zl.shape == (nf,)

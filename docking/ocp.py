@@ -575,6 +575,7 @@ class DockingOcp:
                          self.python_time + ipm_py, info)
         if plan.success:
             self._last = plan
+            self._ipm_reset_multipliers()  # they belong to an older solution
         return plan
 
     def _classify(self, result) -> tuple[PlanStatus, str, int | None, int | None]:
@@ -690,6 +691,11 @@ class DockingOcp:
         blend = np.linspace(0.0, 1.0, N + 1)[:, None]
         zg[:, [X, Y, PSI]] += blend * (np.array(end[:3]) - old_end)
         return zg, wg, T_new
+
+    def _ipm_reset_multipliers(self) -> None:
+        """Forget the interior point's multipliers (its next warm start estimates them)."""
+        if self._ipm is not None:
+            self._ipm.warm = None
 
     def reset_warm_start(self) -> None:
         self._last = None

@@ -93,7 +93,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     rng = np.random.default_rng(seed)
     rows = []
     checks = [("fig13 +20", fig_plans[0]), ("fig13 -20", fig_plans[1])]
-    for i in range(3 if quick else 6):  # warm re-solves (Gauss-Newton or its fallback)
+    for i in range(3 if quick else 6):  # warm re-solves (interior point or its fallback)
         st, pal = _random_problem(rng, tip)
         p0 = ocp.solve(st, pal, warm_start=False)
         if p0.success:
@@ -121,60 +121,83 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     # 3. speed ---------------------------------------------------------------------------------
     n_problems = 12 if quick else 50
     rows, speed = [], {}
+    kinds = ("cold_snopt", "cold_ipm", "warm_snopt", "warm_ipm", "warm_ipm_chain")
     for n in (20, 40, 80):
-        o = DockingOcp(spec, OcpSettings(knots=n))
-        rec = {k: [] for k in ("cold", "cold_py", "cold_ev", "warm", "warm_py", "warm_ev",
-                               "warm_nlp", "warm_nlp_py", "warm_nlp_ev")}
-        fails = {"cold": 0, "warm": 0}
-        methods: dict[str, int] = {}
+        o = DockingOcp(spec, OcpSettings(knots=n))  # cold SNOPT, warm interior point
+        oi = DockingOcp(spec, OcpSettings(knots=n, cold_method="ipm"))
+        oi.nlp_fallback = False  # the interior point alone, cold
+        rec: dict[str, dict[str, list]] = {k: {"t": [], "ev": [], "lin": [], "it": []}
+                                           for k in kinds}
+        fails = {k: 0 for k in kinds}
+        fallbacks = 0
         prng = np.random.default_rng(seed + n)
         t_bench = time.perf_counter()
+
+        def keep(kind: str, plan: DockingPlan, it=None, ev=None, lin=None, rec=rec,
+                 fails=fails) -> None:
+            if not plan.success:
+                fails[kind] += 1
+                return
+            r = rec[kind]
+            r["t"].append(plan.solve_time)
+            r["ev"].append(plan.python_time if ev is None else ev)
+            r["lin"].append(float("nan") if lin is None else lin)
+            r["it"].append(float(plan.iterations if it is None else it))
+
         for _ in range(n_problems):
             st, pal = _random_problem(prng, tip)
+            pi = oi.solve(st, pal, warm_start=False)
+            keep("cold_ipm", pi, ev=oi._ipm.last_eval_time, lin=oi._ipm.last_linalg_time)
             plan = o.solve(st, pal, warm_start=False)
+            keep("cold_snopt", plan, it=o.n_evals / len(o.defect_bindings))
             if not plan.success:
-                fails["cold"] += 1
                 continue
-            rec["cold"].append(plan.solve_time)
-            rec["cold_py"].append(plan.python_time)
-            rec["cold_ev"].append(o.n_evals / len(o.defect_bindings))
             z1, pal1 = _moved(plan, o, prng)
-            if n == 40:  # the same warm re-solve with SNOPT only, for comparison
-                o.settings = replace(o.settings, warm_method="nlp")
-                p_nlp = o.solve(z1, pal1, warm_start=True)
-                o.settings = replace(o.settings, warm_method="gn-sqp")
-                o._last = plan
-                if p_nlp.success:
-                    rec["warm_nlp"].append(p_nlp.solve_time)
-                    rec["warm_nlp_py"].append(p_nlp.python_time)
-                    rec["warm_nlp_ev"].append(o.n_evals / len(o.defect_bindings))
-            plan2 = o.solve(z1, pal1, warm_start=True)
-            if not plan2.success:
-                fails["warm"] += 1
-                continue
-            methods[plan2.solver] = methods.get(plan2.solver, 0) + 1
-            rec["warm"].append(plan2.solve_time)
-            rec["warm_py"].append(plan2.python_time)
-            rec["warm_ev"].append(o.n_evals / len(o.defect_bindings))
-        speed[n] = {k: [float(v) for v in vals] for k, vals in rec.items()}
+            # the same warm re-solve with SNOPT alone, for comparison
+            o.settings = replace(o.settings, warm_method="nlp")
+            p_nlp = o.solve(z1, pal1, warm_start=True)
+            o.settings = replace(o.settings, warm_method="ipm")
+            keep("warm_snopt", p_nlp, it=o.n_evals / len(o.defect_bindings))
+            o._last = plan
+            o._ipm_reset_multipliers()
+            plan2 = o.solve(z1, pal1, warm_start=True)  # after SNOPT: no multipliers stored
+            fallbacks += plan2.solver != "ipm"
+            keep("warm_ipm", plan2, ev=o._ipm.last_eval_time if plan2.solver == "ipm" else None,
+                 lin=o._ipm.last_linalg_time if plan2.solver == "ipm" else None)
+            if plan2.success:  # the next re-solve of the receding horizon: fully warm
+                z2, pal2 = _moved(plan2, o, prng)
+                plan3 = o.solve(z2, pal2, warm_start=True)
+                fallbacks += plan3.solver != "ipm"
+                keep("warm_ipm_chain", plan3,
+                     ev=o._ipm.last_eval_time if plan3.solver == "ipm" else None,
+                     lin=o._ipm.last_linalg_time if plan3.solver == "ipm" else None)
+        speed[n] = {k: {q: [float(v) for v in vals] for q, vals in r.items()}
+                    for k, r in rec.items()}
         speed[n]["fails"] = fails
-        speed[n]["warm_methods"] = methods
-        for kind in ("cold", "warm") + (("warm_nlp",) if n == 40 else ()):
-            t = np.array(rec[kind]) * 1e3
-            py = np.array(rec[f"{kind}_py"]) * 1e3
-            rows.append([n, kind, f"{len(t)}/{n_problems}", _pct(t, 50), _pct(t, 99),
-                         _pct(py, 50), _pct(t - py, 50), _pct(rec[f"{kind}_ev"], 50)])
-        print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s; warm re-solves by method: "
-              f"{methods})", flush=True)
-    _table(f"Speed: {n_problems} random docking problems per N, SNOPT, one thread "
-           "(warm = re-solve after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg; "
-           "Gauss-Newton SQP first, SNOPT fallback)",
+        speed[n]["ipm_fallbacks_to_snopt"] = fallbacks
+        for kind in kinds:
+            r = rec[kind]
+            t = np.array(r["t"]) * 1e3
+            ev = np.array(r["ev"]) * 1e3
+            lin = np.array(r["lin"]) * 1e3
+            rows.append([n, kind, f"{len(t)}/{len(t) + fails[kind]}", _pct(t, 50), _pct(t, 99),
+                         _pct(ev, 50), _pct(lin, 50) if np.isfinite(lin).any() else "-",
+                         _pct(t - ev, 50), _pct(r["it"], 50)])
+        print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s; interior-point warm "
+              f"re-solves that fell back to SNOPT: {fallbacks})", flush=True)
+    _table(f"Speed: {n_problems} random docking problems per N, one thread (warm = re-solve "
+           "after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg)",
            ["N", "solve", "ok", "median [ms]", "p99 [ms]", "python med [ms]",
-            "solver+drake med [ms]", "evals med"], rows)
-    print("  warm = Gauss-Newton SQP first, SNOPT fallback; warm_nlp = SNOPT only (same problems)")
-    print("  python = cost/constraint evaluation in Python; solver+drake = the rest of the wall "
-          "time (SNOPT, Drake's wrapper and pybind conversions, or the Gauss-Newton linear "
-          "algebra)")
+            "KKT linalg med [ms]", "rest med [ms]", "iterations med"], rows)
+    print("  cold_snopt: SNOPT from the kinematic guess (the default cold solve); cold_ipm: the\n"
+          "  exact-Hessian interior point alone from the same guess (failures counted, no\n"
+          "  fallback); warm_snopt: SNOPT from the warm start; warm_ipm: the interior point after\n"
+          "  a SNOPT plan (no stored multipliers; SNOPT fallback counted in the time);\n"
+          "  warm_ipm_chain: the next re-solve, with the interior point's own multipliers")
+    print("  python = defect/Jacobian/Hessian evaluation in numpy (for SNOPT: its Python\n"
+          "  callbacks); KKT linalg = assembly and banded LU; rest = the remainder of the wall\n"
+          "  time (SNOPT + Drake's wrapper, or the interior point's own bookkeeping)")
+    print("  iterations: interior-point iterations, or SNOPT function evaluations")
     print("  goals at N = 40: cold <= 150 ms, warm <= 20 ms (median)")
     report["speed"] = speed
     report["speed_table"] = rows
