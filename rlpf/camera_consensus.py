@@ -34,10 +34,12 @@ Steps for one candidate:
 5. *Gate*: accepted when the best D is at most ``max_chamfer_px`` AND the best position lies
    within ``gate_px`` of the laser's projected pose (the paper's proximity gate, Fig. 11) AND
    the template turned by +-3 deg does not fit clearly better (the camera is sensitive to yaw:
-   the sides and the pockets' depth change; it catches laser fits 2-3 deg off) AND the strip
-   of the entry face above each fork opening looks like the blocks (boards bridge a pallet's
-   openings; a candidate straddling two pallets side by side, or three boxes, shows the
-   background there while its edges may still match).
+   the sides and the pockets' depth change; it catches laser fits 2-3 deg off) AND the entry
+   face, where the image match puts it, looks like one pallet's (:func:`face_contrast`): its
+   front blocks and the boards bridging each fork opening are one material. Three boxes of
+   different colours, or a candidate straddling two pallets side by side (the background or
+   a pallet's side where it puts a block or the boards over an opening), fail it while their
+   edges may still match.
 
 Before matching, a candidate is rejected when laser points nearer to the camera than the
 pallet cover its image columns (the camera may see that object instead of the pallet), and
@@ -99,8 +101,8 @@ class ConsensusConfig:
     # the image better than the laser's yaw by a relative gain of yaw_min_gain. () to skip.
     yaw_offsets_deg: tuple[float, ...] = (-3.0, 3.0)
     yaw_min_gain: float = 0.12
-    max_bridge_contrast: float = 0.35  # fraction of the face above an opening unlike the
-    #   blocks (see bridge_contrast)
+    max_bridge_contrast: float = 0.35  # fraction of a part of the entry face (a block, the
+    #   boards over an opening) unlike the blocks (see face_contrast)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -135,7 +137,7 @@ class ConsensusResult:
     d_plain: float = float("nan")  # px, plain (orientation-blind) chamfer at the best match
     yaw_offset_deg: float = float("nan")  # deg, yaw of the best image fit minus the laser's
     yaw_scores: dict = field(default_factory=dict)  # D (px) per yaw offset (deg)
-    bridge_contrast: float | None = None  # see bridge_contrast()
+    bridge_contrast: float | None = None  # worst part of the entry face, see face_contrast()
     # images for the figures (not serialized)
     roi: tuple[int, int, int, int] | None = field(default=None, repr=False)  # u0, v0, w, h
     template: np.ndarray | None = field(default=None, repr=False)  # bool, ROI-sized
@@ -202,12 +204,22 @@ def check_image(image, camera: CameraSpec, cfg: ConsensusConfig) -> tuple[np.nda
         return None, (f"camera image is {image.shape[1]}x{image.shape[0]} but camera "
                       f"{camera.name} is {camera.width}x{camera.height}")
     image = image[:, :, :3]
-    sub = image[::8, ::8]
-    if float(np.percentile(sub, 99)) < cfg.black_p99:
+    sub = np.ascontiguousarray(image[::8, ::8])
+    hist = cv2.calcHist([sub.reshape(-1, 1)], [0], None, [256], [0, 256]).ravel()
+    if float(np.searchsorted(np.cumsum(hist), 0.99 * hist.sum())) < cfg.black_p99:
         return None, "black camera image (no light or lens covered)"
-    if float(np.mean(sub.min(axis=2) >= 250)) > cfg.saturated_fraction:
+    if float(np.mean(channel_min(sub) >= 250)) > cfg.saturated_fraction:
         return None, "saturated camera image"
     return image, ""
+
+
+def channel_min(rgb: np.ndarray) -> np.ndarray:
+    """Per-pixel minimum over the channels of an (H, W, C) image (numpy's reduction over a
+    short last axis is several times slower)."""
+    out = rgb[:, :, 0]
+    for ch in range(1, rgb.shape[2]):
+        out = np.minimum(out, rgb[:, :, ch])
+    return out
 
 
 # --------------------------------------------------------------------- camera-LRF image -------
@@ -367,79 +379,109 @@ def _split_polygons(labels: list[int], uv: np.ndarray, ok: np.ndarray, m: int):
     return [(lab, uv[k * m:(k + 1) * m]) for k, lab in enumerate(labels)]
 
 
-def face_parts_P(model: PalletModel, laser_height: float) -> tuple[list, list]:
-    """Rectangles (y0, y1, z0, z1) in P (m) on the entry face x_P = 0: the front blocks, and
-    the strips above the fork openings (the ends of the boards that bridge each pocket)."""
-    blocks = [b for b in model.front_face_boxes() if b.kind == "block"]
-    if not blocks:
-        return [], []
-    top = max(b.z[1] for b in blocks)
-    bridge = [(y0, y1, top, model.height) for y0, y1 in model.pockets(laser_height)
-              if model.height - top > 1e-3]
-    return [(b.y[0], b.y[1], b.z[0], b.z[1]) for b in blocks], bridge
+@functools.lru_cache(maxsize=32)
+def face_parts_P(model: PalletModel, laser_height: float) -> tuple[tuple, tuple]:
+    """The parts of the entry face x_P = 0 that the camera checks, as rectangles (y0, y1, z0,
+    z1) in P (m): the front blocks, and for each fork opening the boards of the entry face
+    that bridge it (the parts of those boards within the opening's width: for an EPAL's 800
+    face the cross board and the ends of the deck boards above the opening, not the gaps
+    between deck boards; for its 1200 face the deck board above and the bottom board below).
+    Returns (blocks, bridges), bridges a tuple (one per opening) of tuples of rectangles."""
+    boxes = model.front_face_boxes()
+    blocks = tuple((b.y[0], b.y[1], b.z[0], b.z[1]) for b in boxes if b.kind == "block")
+    boards = [b for b in boxes if b.kind != "block"]
+    bridges = []
+    for y0, y1 in model.pockets(laser_height):
+        rects = tuple((max(b.y[0], y0), min(b.y[1], y1), b.z[0], b.z[1]) for b in boards
+                      if min(b.y[1], y1) - max(b.y[0], y0) > 1e-3)
+        if rects:
+            bridges.append(rects)
+    return blocks, tuple(bridges)
 
 
-def _rect_uv(camera: CameraSpec, rects, X_LP: Pose2, laser_height: float, k: int = 4):
-    polys = []
+@functools.lru_cache(maxsize=32)
+def _face_part_polygons_P(model: PalletModel, laser_height: float) -> np.ndarray:
+    blocks, bridges = face_parts_P(model, laser_height)
+    return rect_polygons_P(list(blocks) + [r for br in bridges for r in br])
+
+
+def rect_polygons_P(rects, k: int = 4) -> np.ndarray:
+    """Boundaries (n, 4k, 3) in P (m) of rectangles (y0, y1, z0, z1) on the entry face x_P =
+    0, k points per side."""
+    t = np.linspace(0.0, 1.0, k, endpoint=False)
+    out = []
     for y0, y1, z0, z1 in rects:
-        t = np.linspace(0.0, 1.0, k, endpoint=False)
         yz = np.concatenate([np.stack([y0 + (y1 - y0) * t, np.full(k, z0)], 1),
                              np.stack([np.full(k, y1), z0 + (z1 - z0) * t], 1),
                              np.stack([y1 - (y1 - y0) * t, np.full(k, z1)], 1),
                              np.stack([np.full(k, y0), z1 - (z1 - z0) * t], 1)])
-        polys.append(np.concatenate([np.zeros((len(yz), 1)), yz], axis=1))
-    if not polys:
-        return []
-    uv, ok = camera.project(P_to_L(np.concatenate(polys), X_LP, laser_height))
-    m = 4 * k
-    return [uv[i * m:(i + 1) * m] for i in range(len(polys)) if ok[i * m:(i + 1) * m].all()]
+        out.append(np.concatenate([np.zeros((len(yz), 1)), yz], axis=1))
+    return np.array(out).reshape(len(out), 4 * k, 3)  # (0, 4k, 3) without rectangles
 
 
-def bridge_contrast(crop: np.ndarray, roi: tuple[int, int, int, int], lab: np.ndarray,
-                    camera: CameraSpec, model: PalletModel, X_LP: Pose2, laser_height: float,
-                    shift: tuple[int, int] = (0, 0), tol: float = 0.3) -> float | None:
-    """Fraction of the strip of the entry face above a fork opening (the board ends bridging
-    the pocket) that does not look like the front blocks, for the worst opening: pixels whose
-    colour differs from the blocks' median by more than ``tol`` (relative, per channel,
-    blocks' level >= 20 DN; raised to 1.25x the 95th percentile of the blocks' own
-    differences, so that grain, shading and the noise of dim images do not count), where
-    the camera sees the entry face (eroded by 1 px). A pallet's bridge is the same wood as its
-    blocks; three boxes, or a candidate straddling two pallets side by side, show background
-    there instead. None when a part covers fewer than 12 px. ``shift`` (du, dv) px: where the
-    image match put the template relative to the laser pose."""
-    blocks, bridge = face_parts_P(model, laser_height)
-    if not bridge:
-        return None
-    u0, v0, w, h = roi
-    front = np.roll(lab == _front_label(model), (shift[1], shift[0]), axis=(0, 1))
-    uvs = _rect_uv(camera, blocks + bridge, X_LP, laser_height)  # one projection for all
-    if len(uvs) != len(blocks) + len(bridge):
-        return None
-    off = np.array([u0 - shift[0], v0 - shift[1]])
+def face_contrast(crop: np.ndarray, front: np.ndarray, parts: list[list[np.ndarray]],
+                  n_blocks: int, origin: tuple[float, float], tol: float = 0.3,
+                  min_px: int = 12, min_thick: int = 6) -> tuple[float | None, str]:
+    """Does the entry face look like one pallet? The fraction of the pixels of a part of the
+    entry face whose colour is unlike the front blocks', for the worst part: each front block
+    and the boards bridging each fork opening (:func:`face_parts_P`). A pallet's blocks and
+    boards are the same material; block-like objects of different colours, or three boxes, or a
+    candidate straddling two pallets side by side (the background, or a pallet's side, where
+    it puts a block or the boards over an opening) are not.
 
-    def mask(polys) -> np.ndarray:
-        m = np.zeros((h, w), np.uint8)
-        for uv in polys:
-            cv2.fillPoly(m, [np.round((uv - off) * 16).astype(np.int32)], 1, cv2.LINE_8,
-                         shift=4)
-        return (cv2.erode(m, np.ones((3, 3), np.uint8)) > 0) & front
-
-    mb = mask(uvs[:len(blocks)])
-    if mb.sum() < 12:
-        return None
-    pb = crop[mb].astype(np.float32)
-    cb = np.median(pb, axis=0)
-    # how much the blocks themselves vary (grain, shading, noise in dim light) sets the bar
-    tol = max(tol, 1.25 * float(np.percentile(
-        np.max(np.abs(pb - cb) / np.maximum(cb, 20.0), axis=1), 95)))
-    out = None
-    for uv in uvs[len(blocks):]:  # each opening's bridge on its own: the worst one decides
-        md = mask([uv])
-        if md.sum() >= 12:
-            d = np.max(np.abs(crop[md].astype(np.float32) - cb) / np.maximum(cb, 20.0), axis=1)
-            unlike = float(np.mean(d > tol))
-            out = unlike if out is None else max(out, unlike)
-    return out
+    ``parts``: per part, its polygons (px, image coordinates), the first ``n_blocks`` the
+    blocks; ``front`` (bool, ``crop``-sized): where the camera sees the entry face (the
+    template's label); ``origin``: image coordinates of the crop's pixel (0, 0). The
+    reference colour is the per-channel median of the blocks' medians (one odd block cannot
+    set it); a pixel is unlike when a channel differs from it by more than ``tol`` (relative,
+    reference level >= 20 DN), the tolerance raised to 1.25x the 95th percentile of each
+    block's differences to its own median, for the most uniform block (grain, shading, noise
+    in dim light: the material's own texture sets the bar, not a block that is in fact
+    something else). A part's pixels are those of its polygons inside ``front``, 2 px from
+    its sides and 1 px from its top and bottom; parts with fewer than ``min_px`` such pixels,
+    or fewer than ``min_thick`` pixels 2 px from every side (thinner than 5 px: board ends
+    far away, blocks seen obliquely), are not judged. Returns (fraction, which part) or
+    (None, "") when no block can be judged."""
+    h, w = front.shape
+    off = np.asarray(origin, dtype=float)
+    lab = np.zeros((h, w), np.uint8)  # part k + 1 (parts do not overlap on the face)
+    for k, polys in enumerate(parts):
+        cv2.fillPoly(lab, [np.round((uv - off) * 16).astype(np.int32) for uv in polys],
+                     k + 1, cv2.LINE_8, shift=4)
+    # the interior of each part: 2 px from its sides, 1 px from its top and bottom (a faint
+    # misregistration of the laser pose moves the image of a face seen obliquely sideways)
+    k35, k55 = np.ones((3, 5), np.uint8), np.ones((5, 5), np.uint8)
+    inner = (cv2.erode(lab, k35) == cv2.dilate(lab, k35)) & front
+    # a part thinner than 5 px in the image (a 22 mm board end is 3 px at 4 m; a block seen
+    # obliquely) is mostly outline, whose pixels mix colours and move with a pixel of
+    # misregistration: it is not judged
+    thick = np.bincount(lab[(cv2.erode(lab, k55) == cv2.dilate(lab, k55)) & front],
+                        minlength=len(parts) + 1)[1:]
+    lab = np.where(inner, lab, 0)
+    idx = np.flatnonzero(lab)
+    which_part = lab.ravel()[idx]
+    pix = crop.reshape(-1, crop.shape[2])[idx].astype(np.float32)
+    groups = [pix[which_part == k + 1] for k in range(len(parts))]
+    judged = [len(g) >= min_px and thick[k] >= min_thick for k, g in enumerate(groups)]
+    blocks = [g for g, j in zip(groups[:n_blocks], judged, strict=False) if j]
+    if not blocks:
+        return None, ""
+    meds = [np.median(g, axis=0) for g in blocks]
+    ref = np.median(np.array(meds), axis=0)
+    own = [float(np.percentile(np.max(np.abs(g - m) / np.maximum(m, 20.0), axis=1), 95))
+           for g, m in zip(blocks, meds, strict=True)]
+    tol = max(tol, 1.25 * min(own))
+    unlike_px = np.max(np.abs(pix - ref) / np.maximum(ref, 20.0), axis=1) > tol
+    worst, which = None, ""
+    for k in range(len(groups)):
+        if not judged[k]:
+            continue
+        unlike = float(np.mean(unlike_px[which_part == k + 1]))
+        if worst is None or unlike > worst:
+            worst = unlike
+            which = (f"front block {k + 1}" if k < n_blocks
+                     else f"the boards over fork opening {k - n_blocks + 1}")
+    return worst, which
 
 
 def _front_label(model: PalletModel) -> int:
@@ -481,36 +523,45 @@ def edge_image(rgb: np.ndarray, cfg: ConsensusConfig,
                valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray,
                                                          tuple[float, float]]:
     """Canny edges (uint8 0/255) of an RGB region, the orientation (rad, [0, pi)) of the
-    gradient at every pixel, and the thresholds, adapted to the region: per channel contrast
-    stretch (1st-99th percentile), the gradient of the channel with the largest magnitude at
-    each pixel, high threshold = max(percentile, noise floor), low = ratio * high. The
-    statistics use only the ``valid`` pixels (bool mask; e.g. not saturated: clipped areas
-    have no gradient and would pull the thresholds down to the texture of the rest)."""
-    f = rgb.astype(np.float32)
+    gradient at the edge pixels (0 elsewhere), and the thresholds, adapted to the region: per
+    channel contrast stretch (1st-99th percentile), the gradient of the channel with the
+    largest magnitude at each pixel, high threshold = max(percentile, noise floor), low =
+    ratio * high. The statistics use only the ``valid`` pixels (bool mask; e.g. not saturated:
+    clipped areas have no gradient and would pull the thresholds down to the texture of the
+    rest)."""
     lo, hi = _percentiles(rgb, (1.0, 99.0))
-    f = (f - lo) * (255.0 / np.maximum(hi - lo, cfg.min_roi_contrast))
+    f = rgb.astype(np.float32)
+    f -= lo
+    f *= 255.0 / np.maximum(hi - lo, cfg.min_roi_contrast)
     if cfg.blur_sigma > 0:
         f = cv2.GaussianBlur(f, (0, 0), cfg.blur_sigma)
     dx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
     dy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
-    m2 = dx * dx + dy * dy
-    gx, gy, best = dx[:, :, 0], dy[:, :, 0], m2[:, :, 0]
-    for ch in range(1, f.shape[2]):
-        sel = m2[:, :, ch] > best
-        gx = np.where(sel, dx[:, :, ch], gx)
-        gy = np.where(sel, dy[:, :, ch], gy)
-        best = np.maximum(best, m2[:, :, ch])
-    mag = np.sqrt(best)
-    sub = mag[::2, ::2][valid[::2, ::2]] if valid is not None else mag[::2, ::2].ravel()
+    # per pixel, the gradient of the channel with the largest magnitude (cv2.copyTo: numpy's
+    # masked selections are an order of magnitude slower on such random masks)
+    xs, ys = cv2.split(dx), cv2.split(dy)
+    gx, gy = xs[0], ys[0]
+    best = cv2.magnitude(gx, gy)
+    for a, b in zip(xs[1:], ys[1:], strict=True):
+        m = cv2.magnitude(a, b)
+        sel = cv2.compare(m, best, cv2.CMP_GT)
+        cv2.copyTo(a, sel, gx)
+        cv2.copyTo(b, sel, gy)
+        best = cv2.max(best, m)
+    sub = best[::2, ::2]
+    sub = sub[valid[::2, ::2]] if valid is not None else sub.ravel()
     if sub.size < 16:
-        sub = mag.ravel()
-    noise = float(np.median(sub)) / 1.1774  # Rayleigh median: sigma of a gradient component
-    high = max(float(np.percentile(sub, cfg.canny_percentile)), cfg.canny_noise_k * noise, 8.0)
+        sub = best.ravel()
+    q50, qh = np.percentile(sub, (50.0, cfg.canny_percentile))
+    noise = float(q50) / 1.1774  # Rayleigh median: sigma of a gradient component
+    high = max(float(qh), cfg.canny_noise_k * noise, 8.0)
     low = cfg.canny_low_ratio * high
     gx16 = np.clip(gx, -32767, 32767).astype(np.int16)
     gy16 = np.clip(gy, -32767, 32767).astype(np.int16)
     edges = cv2.Canny(gx16, gy16, low, high, L2gradient=True)
-    theta = np.mod(np.arctan2(gy, gx), np.pi).astype(np.float32)
+    theta = np.zeros(edges.shape, np.float32)
+    e = edges > 0
+    theta[e] = np.mod(np.arctan2(gy[e], gx[e]), np.pi)
     return edges, theta, (low, high)
 
 
@@ -518,7 +569,7 @@ def _percentiles(rgb: np.ndarray, qs: tuple[float, float]) -> tuple[np.ndarray, 
     """Per-channel percentiles (DN) of a uint8 image region, from its histograms."""
     lo, hi = np.zeros(rgb.shape[2], np.float32), np.zeros(rgb.shape[2], np.float32)
     for ch in range(rgb.shape[2]):
-        h = cv2.calcHist([np.ascontiguousarray(rgb[:, :, ch])], [0], None, [256], [0, 256])
+        h = cv2.calcHist([rgb], [ch], None, [256], [0, 256])
         c = np.cumsum(h.ravel()) / max(float(h.sum()), 1.0)
         lo[ch] = float(np.searchsorted(c, qs[0] / 100.0))
         hi[ch] = float(np.searchsorted(c, qs[1] / 100.0))
@@ -528,9 +579,14 @@ def _percentiles(rgb: np.ndarray, qs: tuple[float, float]) -> tuple[np.ndarray, 
 def chamfer_dt(edges: np.ndarray, cfg: ConsensusConfig) -> np.ndarray:
     """Chamfer distance transform (float32 px) of an edge image: distance of every pixel to
     the nearest edge pixel, integer-weight chamfer mask, truncated at ``truncate_px``."""
+    return _dt_of_zeros(np.where(edges > 0, 0, 255).astype(np.uint8), cfg)
+
+
+def _dt_of_zeros(src: np.ndarray, cfg: ConsensusConfig) -> np.ndarray:
+    """Truncated chamfer DT of the zero pixels of a uint8 image."""
     mask = cv2.DIST_MASK_5 if cfg.dt_mask == 5 else cv2.DIST_MASK_3
-    dt = cv2.distanceTransform(np.where(edges > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, mask)
-    return np.minimum(dt, np.float32(cfg.truncate_px))
+    dt = cv2.distanceTransform(src, cv2.DIST_L2, mask)
+    return cv2.min(dt, float(cfg.truncate_px))
 
 
 def orientation_bins(theta: np.ndarray, n: int) -> np.ndarray:
@@ -544,28 +600,47 @@ def oriented_dts(edges: np.ndarray, theta: np.ndarray, cfg: ConsensusConfig) -> 
     bins). Edge polarity is ignored (a pallet may be darker or brighter than its
     background)."""
     n = cfg.orientation_bins
-    b = orientation_bins(theta, n)
     e = edges > 0
+    b = np.full(edges.shape, 255, np.uint8)
+    b[e] = orientation_bins(theta[e], n)
     out = []
     for k in range(n):
-        near = e & ((b == k) | (b == (k + 1) % n) | (b == (k - 1) % n))
-        out.append(chamfer_dt(np.where(near, 255, 0).astype(np.uint8), cfg))
+        lut = np.full(256, 255, np.uint8)
+        lut[[(k - 1) % n, k, (k + 1) % n]] = 0
+        out.append(_dt_of_zeros(cv2.LUT(b, lut), cfg))
+    return out
+
+
+def plain_dt(dts: list[np.ndarray]) -> np.ndarray:
+    """The orientation-blind DT from the oriented ones: bins 0, 3, 6... with their neighbours
+    cover every edge, and the distance to a union of edge sets is the minimum of the
+    distances to each."""
+    out = dts[0]
+    for k in range(3, len(dts), 3):
+        out = cv2.min(out, dts[k])
     return out
 
 
 def template_orientation(template: np.ndarray) -> np.ndarray:
     """Normal orientation (rad, [0, pi)) of the template's outline at each of its pixels (0
     elsewhere), from the structure tensor of the outline image (smoothed over ~2 px)."""
-    t = template.astype(np.float32)
+    out = np.zeros(template.shape, np.float32)
+    vv, uu = np.nonzero(template)
+    if not len(vv):
+        return out
+    # only the template's bounding box (+ the filters' reach) matters
+    m = 6
+    v0, u0 = max(int(vv.min()) - m, 0), max(int(uu.min()) - m, 0)
+    v1, u1 = int(vv.max()) + m + 1, int(uu.max()) + m + 1
+    t = template[v0:v1, u0:u1].astype(np.float32)
     gx = cv2.Sobel(t, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(t, cv2.CV_32F, 0, 1, ksize=3)
     jxx = cv2.GaussianBlur(gx * gx, (0, 0), 1.5)
     jyy = cv2.GaussianBlur(gy * gy, (0, 0), 1.5)
     jxy = cv2.GaussianBlur(gx * gy, (0, 0), 1.5)
     # the outline's gradient is across the line: the tensor's major axis is the normal
-    out = np.zeros(t.shape, np.float32)
-    m = template.astype(bool)
-    out[m] = np.mod(0.5 * np.arctan2(2 * jxy[m], jxx[m] - jyy[m]), np.pi)
+    i, j = vv - v0, uu - u0
+    out[vv, uu] = np.mod(0.5 * np.arctan2(2 * jxy[i, j], jxx[i, j] - jyy[i, j]), np.pi)
     return out
 
 
@@ -604,13 +679,38 @@ def oriented_chamfer_map(dts: list[np.ndarray], templates: list[np.ndarray],
     acc = np.zeros((2 * radius + 1, 2 * radius + 1), np.float32)
     n = 0.0
     for dt, t in zip(dts, templates, strict=True):
-        tpl = t[v0:v0 + h, u0:u0 + w].astype(np.float32)
+        tpl = t[v0:v0 + h, u0:u0 + w]
         if not tpl.any():
             continue
-        n += float(tpl.sum())
+        tpl = tpl.astype(np.float32)
+        n += float(cv2.sumElems(tpl)[0])
         img = dt[v0 - radius:v0 + h + radius, u0 - radius:u0 + w + radius]
         acc += cv2.matchTemplate(img, tpl, cv2.TM_CCORR)
     return acc / max(n, 1.0)
+
+
+class SparseChamfer:
+    """Equation (1) for a few shifts of one template by direct look-up (cheaper than
+    cv2.matchTemplate for small windows): the oriented DTs stacked and padded by ``pad`` px
+    with the truncation distance, so that any shift up to ``pad`` reads inside."""
+
+    def __init__(self, dts: list[np.ndarray], pad: int, fill: float) -> None:
+        self.h, self.w = dts[0].shape[0] + 2 * pad, dts[0].shape[1] + 2 * pad
+        self.pad = pad
+        self.flat = np.stack([cv2.copyMakeBorder(d, pad, pad, pad, pad, cv2.BORDER_CONSTANT,
+                                                 value=fill) for d in dts]).ravel()
+
+    def scores(self, bins: np.ndarray, v: np.ndarray, u: np.ndarray, centre: tuple[int, int],
+               radius: int) -> np.ndarray:
+        """D (2r+1, 2r+1) of the template pixels (v, u) (DT coordinates) of orientation bins
+        ``bins``, for the shifts (dv, du) within ``radius`` of ``centre`` = (du, dv)."""
+        if not len(v):
+            return np.full((2 * radius + 1, 2 * radius + 1), np.inf)
+        s = np.arange(-radius, radius + 1)
+        off = ((s[:, None] + centre[1]) * self.w + (s[None, :] + centre[0])).ravel()
+        idx = bins * (self.h * self.w) + (v + self.pad) * self.w + (u + self.pad)
+        vals = self.flat[idx[:, None] + off[None, :]]
+        return vals.mean(axis=0).reshape(2 * radius + 1, 2 * radius + 1)
 
 
 # --------------------------------------------------------------------- the consensus ----------
@@ -626,14 +726,52 @@ def as_camera(camera) -> CameraSpec:
     return _load_camera_cached(str(camera))
 
 
+@dataclass
+class PreparedImage:
+    """The per-image work of the consensus, shared by every candidate of one image: the
+    checked image (or why it cannot be used) and the camera-LRF points (Section 4)."""
+
+    camera: CameraSpec
+    image: np.ndarray | None
+    why: str
+    points_L: np.ndarray  # (n, 2) scan points in L, beam order
+    points: CameraLrfPoints | None
+    lrf: dict
+
+
+def prepare_image(image, camera: CameraSpec | str, points_L: np.ndarray | None = None,
+                  cfg: ConsensusConfig | None = None) -> PreparedImage:
+    """Check the image and project the scan points once for all the candidates of a scan
+    (pass the result to :func:`consensus` as its ``image``)."""
+    cfg = cfg or ConsensusConfig()
+    cam = as_camera(camera)
+    img, why = check_image(image, cam, cfg)
+    p_L = np.asarray(points_L, dtype=float).reshape(-1, 2) if points_L is not None else (
+        np.zeros((0, 2)))
+    pts, lrf = None, {}
+    if len(p_L):
+        uv, ok = cam.project(lrf_points_3d(p_L))
+        in_fov = ok & cam.in_image(uv)
+        # only points the camera can see can be hidden (and hide others): the filter runs on
+        # the points in front of the camera within its horizontal field (+ a margin)
+        near = ok & (uv[:, 0] > -0.25 * cam.width) & (uv[:, 0] < 1.25 * cam.width)
+        visible = np.zeros(len(p_L), bool)
+        visible[near] = occlusion_filter(cam, p_L[near])
+        pts = CameraLrfPoints(uv, in_fov, in_fov & visible)
+        lrf = {"total": int(len(p_L)), "in_fov": int(in_fov.sum()),
+               "visible": int(pts.visible.sum())}
+    return PreparedImage(cam, img, why, p_L, pts, lrf)
+
+
 def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
               laser_height: float, points_L: np.ndarray | None = None,
               cfg: ConsensusConfig | None = None, keep_images: bool = False
               ) -> ConsensusResult:
     """The camera's verdict on a pallet of ``model`` at ``X_LP`` (laser frame; the laser plane
-    is ``laser_height`` m above the floor) in ``image`` (RGB uint8 array or image path) taken
-    by ``camera`` (its X_LC is the LRF-camera calibration). ``points_L`` (n, 2): the scan
-    points in beam order, for the camera-LRF image. ``keep_images``: keep the ROI images for
+    is ``laser_height`` m above the floor) in ``image`` (RGB uint8 array, image path or a
+    :class:`PreparedImage` of this camera and scan) taken by ``camera`` (its X_LC is the
+    LRF-camera calibration). ``points_L`` (n, 2): the scan points in beam order, for the
+    camera-LRF image (ignored with a PreparedImage). ``keep_images``: keep the ROI images for
     the figures."""
     t0 = time.perf_counter()
     cfg = cfg or ConsensusConfig()
@@ -643,29 +781,26 @@ def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
         res.time_ms = 1e3 * (time.perf_counter() - t0)
         return res
 
-    img, why = check_image(image, cam, cfg)
-    # one projection of everything: the scan points, the pallet frame's origin and the faces
-    # of the template at the laser's yaw and at the yaw offsets of the yaw check
+    prep = image if isinstance(image, PreparedImage) and image.camera is cam else (
+        prepare_image(image.image if isinstance(image, PreparedImage) else image, cam,
+                      points_L, cfg))
+    img, pts, lrf, p_L = prep.image, prep.points, prep.lrf, prep.points_L
+    if img is None:
+        return done(ConsensusResult(REJECT, prep.why, lrf=lrf, points=pts))
+    # one projection of everything: the pallet frame's origin, the faces of the template at
+    # the laser's yaw and at the yaw offsets of the yaw check, and the parts of the entry face
     poses = [X_LP] + [Pose2(X_LP.x, X_LP.y, X_LP.yaw + np.radians(d))
                       for d in cfg.yaw_offsets_deg]
     faces = [visible_faces_L(cam, model, X, laser_height) for X in poses]
-    p_L = np.asarray(points_L, dtype=float).reshape(-1, 2) if points_L is not None else (
-        np.zeros((0, 2)))
-    parts = [lrf_points_3d(p_L), P_to_L(np.zeros(3), X_LP, laser_height)]
-    parts += [f[1].reshape(-1, 3) for f in faces]
-    uv_all, ok_all = cam.project(np.concatenate(parts))
-    sizes = np.cumsum([0] + [len(q) for q in parts])
+    blocks_P, bridges_P = face_parts_P(model, laser_height)
+    rects = list(blocks_P) + [r for br in bridges_P for r in br]
+    rect_P = _face_part_polygons_P(model, laser_height)
+    chunks = [P_to_L(np.zeros(3), X_LP, laser_height), P_to_L(rect_P.reshape(-1, 3), X_LP,
+                                                              laser_height)]
+    chunks += [f[1].reshape(-1, 3) for f in faces]
+    uv_all, ok_all = cam.project(np.concatenate(chunks))
+    sizes = np.cumsum([0] + [len(q) for q in chunks])
     cut = [(uv_all[a:b], ok_all[a:b]) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
-    lrf: dict = {}
-    pts = None
-    if len(p_L):
-        uv, ok = cut[0]
-        in_fov = ok & cam.in_image(uv)
-        pts = CameraLrfPoints(uv, in_fov, in_fov & occlusion_filter(cam, p_L))
-        lrf = {"total": int(len(p_L)), "in_fov": int(pts.in_fov.sum()),
-               "visible": int(pts.visible.sum())}
-    if img is None:
-        return done(ConsensusResult(REJECT, why, lrf=lrf, points=pts))
     # template at the laser pose
     variants = [_split_polygons(f[0], uv, ok, f[1].shape[1] if len(f[0]) else 0)
                 for f, (uv, ok) in zip(faces, cut[2:], strict=True)]
@@ -675,7 +810,7 @@ def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
                                     "calibration (behind the camera or beyond the lens "
                                     "model's field)", lrf=lrf, points=pts))
     allp = np.concatenate([uv for _, uv in polys])
-    o_uv = cut[1][0]
+    o_uv = cut[0][0]
     laser_uv = (float(o_uv[0, 0]), float(o_uv[0, 1]))
     r = int(cfg.search_radius_px)
     pad = r + cfg.roi_margin_px
@@ -701,14 +836,16 @@ def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
                                     "px)", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf,
                                     points=pts))
     if pts is not None:  # a nearer object that the laser sees in front of the pallet
-        hidden = occluded_columns(cam, pts, points_L, tpl, roi, X_LP, laser_height)
+        hidden = occluded_columns(cam, pts, p_L, tpl, roi, X_LP, laser_height)
         if hidden > cfg.max_occluded:
             return done(ConsensusResult(
                 REJECT, f"pallet hidden in the image: {100 * hidden:.0f}% of its columns are "
                 "behind nearer objects seen by the laser", laser_uv=laser_uv,
                 n_template=n_tpl, lrf=lrf, points=pts))
     crop = img[v0:v1, u0:u1]
-    sat = float(np.mean(crop.min(axis=2) >= 250))
+    # saturated pixels: an edge between two clipped areas cannot be seen, whatever is there
+    clipped = channel_min(crop) >= 250
+    sat = float(np.mean(clipped))
     if sat > cfg.roi_saturated_fraction:
         return done(ConsensusResult(REJECT, f"pallet region saturated ({100 * sat:.0f}% of its "
                                     "pixels)", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf,
@@ -719,33 +856,31 @@ def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
         return done(ConsensusResult(REJECT, f"no contrast in the pallet region ({contrast:.0f} "
                                     "DN): too dark", laser_uv=laser_uv, n_template=n_tpl,
                                     lrf=lrf, points=pts))
-    # saturated pixels: an edge between two clipped areas cannot be seen, whatever is there
-    clipped = crop.min(axis=2) >= 250
     edges, theta, thr = edge_image(crop, cfg)
-    efrac = float(np.mean(edges > 0))
-    blind = cv2.erode(clipped.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    if blind.any():
-        seen = tpl & ~blind
-        frac = float(seen.sum()) / max(n_tpl, 1)
-        if frac < cfg.min_observable:
-            return done(ConsensusResult(
-                REJECT, f"pallet region saturated: only {100 * frac:.0f}% of the pallet's edges "
-                "can be seen", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf, points=pts))
-        tpl = seen
+    efrac = float(np.count_nonzero(edges)) / edges.size
+    blind = None
+    if sat > 0:
+        blind = cv2.erode(clipped.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if blind.any():
+            seen = tpl & ~blind
+            frac = float(seen.sum()) / max(n_tpl, 1)
+            if frac < cfg.min_observable:
+                return done(ConsensusResult(
+                    REJECT, f"pallet region saturated: only {100 * frac:.0f}% of the pallet's "
+                    "edges can be seen", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf,
+                    points=pts))
+            tpl = seen
+        else:
+            blind = None
     # the template's box in ROI coordinates, shrunk so that box +- r stays in the ROI
     tb_u0, tb_v0 = max(bu0 - u0, r), max(bv0 - v0, r)
     tb_u1, tb_v1 = min(bu1 - u0, roi[2] - r), min(bv1 - v0, roi[3] - r)
     box = (tb_u0, tb_v0, tb_u1 - tb_u0, tb_v1 - tb_v0)
-    dt = chamfer_dt(edges, cfg)
-    dts = oriented_dts(edges, theta, cfg) if cfg.orientation_bins > 1 else [dt]
-
-    def score_map(t: np.ndarray, at: tuple[int, int, int, int] = box, rad: int = r
-                  ) -> np.ndarray:
-        if cfg.orientation_bins <= 1:
-            return chamfer_map(dt, t, at, rad)
-        return oriented_chamfer_map(dts, split_by_orientation(t, cfg.orientation_bins), at, rad)
-
-    smap = score_map(tpl)
+    n_bins = max(int(cfg.orientation_bins), 1)
+    dts = oriented_dts(edges, theta, cfg) if n_bins > 1 else [chamfer_dt(edges, cfg)]
+    dt = plain_dt(dts) if n_bins > 1 else dts[0]
+    smap = oriented_chamfer_map(dts, split_by_orientation(tpl, n_bins) if n_bins > 1 else [tpl],
+                                box, r)
     dv, du = np.unravel_index(int(np.argmin(smap)), smap.shape)
     du, dv = int(du) - r, int(dv) - r
     best = float(smap[dv + r, du + r])
@@ -753,51 +888,70 @@ def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
     dist = float(np.hypot(du, dv))
     res = ConsensusResult(REJECT, "", best, at_laser, dist, laser_uv,
                           (laser_uv[0] + du, laser_uv[1] + dv), n_tpl, efrac, thr, lrf)
-    res.d_plain = chamfer_score(dt, tpl, du, dv)
+    in_box = np.zeros(tpl.shape, bool)
+    in_box[box[1]:box[1] + box[3], box[0]:box[0] + box[2]] = True
+    res.d_plain = chamfer_score(dt, tpl & in_box, du, dv)
     if keep_images:
         res.roi, res.template, res.edges, res.dt, res.score_map = roi, tpl, edges, dt, smap
     res.points = pts
-    bc = None
-    if efrac <= cfg.max_edge_fraction and best <= cfg.max_chamfer_px and dist <= cfg.gate_px:
-        bc = bridge_contrast(crop, roi, lab, cam, model, X_LP, laser_height, (du, dv))
-        res.bridge_contrast = bc
     if efrac > cfg.max_edge_fraction:
         res.reason = (f"{100 * efrac:.0f}% of the pallet region are edges (> "
                       f"{100 * cfg.max_edge_fraction:.0f}%): cannot be judged")
-    elif bc is not None and bc > cfg.max_bridge_contrast:
-        res.reason = (f"{100 * bc:.0f}% of the face above a fork opening does not look like "
-                      f"the blocks (> {100 * cfg.max_bridge_contrast:.0f}%): no boards bridge "
-                      "the opening")
-    elif best > cfg.max_chamfer_px:
+        return done(res)
+    if best > cfg.max_chamfer_px:
         res.reason = (f"image edges do not match the pallet template: D_chamfer {best:.2f} px "
                       f"> {cfg.max_chamfer_px:.2f}")
-    elif dist > cfg.gate_px:
+        return done(res)
+    if dist > cfg.gate_px:
         res.reason = (f"image match {dist:.1f} px from the laser pose (gate "
                       f"{cfg.gate_px:.1f} px)")
-    else:
-        # the laser's yaw, seen by the camera: the template turned by a few degrees each way
-        offs, ds = [0.0], [best]
-        rr = 3  # translations re-searched around the best match, px
-        near = (box[0] + du, box[1] + dv, box[2], box[3])
-        for d, pp in zip(cfg.yaw_offsets_deg, variants[1:], strict=True):
-            if pp is None:
-                continue
-            t = template_from_labels(rasterize_labels(pp, roi)) & ~blind
-            if t.sum() >= cfg.min_template_px:
-                offs.append(float(d))
-                ds.append(float(np.min(score_map(t, near, rr))))
-        res.yaw_offset_deg = _parabola_min(np.array(offs), np.array(ds))
-        res.yaw_scores = {f"{o:+.1f}": round(v, 3) for o, v in zip(offs, ds, strict=True)}
-        k = int(np.argmin(ds))
-        gain = (best - ds[k]) / max(best, 1e-9)
-        if offs[k] != 0.0 and gain >= cfg.yaw_min_gain:
-            res.reason = (f"the image fits the pallet turned by {offs[k]:+.1f} deg better than at "
-                          f"the laser's yaw (D {ds[k]:.2f} vs {best:.2f} px): laser yaw doubtful")
-        else:
-            res.verdict = ACCEPT
-            res.reason = (f"camera confirms: D_chamfer {best:.2f} px <= "
-                          f"{cfg.max_chamfer_px:.2f}, {dist:.1f} px from the laser pose (gate "
-                          f"{cfg.gate_px:.1f}), yaw {res.yaw_offset_deg:+.1f} deg")
+        return done(res)
+    # the entry face, where the image match put it: blocks and boards of one material
+    m = 4 * 4  # points per projected rectangle
+    rect_uv = cut[1][0].reshape(len(rects), m, 2) if rects else np.zeros((0, m, 2))
+    if rects and cut[1][1].all():
+        parts = [[rect_uv[k]] for k in range(len(blocks_P))]
+        k = len(blocks_P)
+        for br in bridges_P:
+            parts.append([rect_uv[k + j] for j in range(len(br))])
+            k += len(br)
+        front = np.roll(lab == _front_label(model), (dv, du), axis=(0, 1))
+        fc, part = face_contrast(crop, front, parts, len(blocks_P), (u0 - du, v0 - dv))
+        res.bridge_contrast = fc
+        if fc is not None and fc > cfg.max_bridge_contrast:
+            res.reason = (f"{100 * fc:.0f}% of {part} does not look like the front blocks (> "
+                          f"{100 * cfg.max_bridge_contrast:.0f}%): not one pallet's entry face")
+            return done(res)
+    # the laser's yaw, seen by the camera: the template turned by a few degrees each way,
+    # translations re-searched around the best match
+    rr = 3
+    sparse = SparseChamfer(dts, r + rr + 1, float(cfg.truncate_px))
+    offs, ds = [0.0], [best]
+    for d, pp in zip(cfg.yaw_offsets_deg, variants[1:], strict=True):
+        if pp is None:
+            continue
+        t = template_from_labels(rasterize_labels(pp, roi)) & in_box
+        if blind is not None:
+            t &= ~blind
+        if t.sum() < cfg.min_template_px:
+            continue
+        vv, uu = np.nonzero(t)
+        bins = (orientation_bins(template_orientation(t)[vv, uu], n_bins) if n_bins > 1
+                else np.zeros(len(vv), np.int64))
+        offs.append(float(d))
+        ds.append(float(np.min(sparse.scores(bins, vv, uu, (du, dv), rr))))
+    res.yaw_scores = {f"{o:+.1f}": round(v, 3) for o, v in zip(offs, ds, strict=True)}
+    res.yaw_offset_deg = _parabola_min(np.array(offs), np.array(ds))
+    k = int(np.argmin(ds))
+    gain = (best - ds[k]) / max(best, 1e-9)
+    if offs[k] != 0.0 and gain >= cfg.yaw_min_gain:
+        res.reason = (f"the image fits the pallet turned by {offs[k]:+.1f} deg better than at "
+                      f"the laser's yaw (D {ds[k]:.2f} vs {best:.2f} px): laser yaw doubtful")
+        return done(res)
+    res.verdict = ACCEPT
+    res.reason = (f"camera confirms: D_chamfer {best:.2f} px <= {cfg.max_chamfer_px:.2f}, "
+                  f"{dist:.1f} px from the laser pose (gate {cfg.gate_px:.1f}), yaw "
+                  f"{res.yaw_offset_deg:+.1f} deg")
     return done(res)
 
 
@@ -811,5 +965,10 @@ def _parabola_min(x: np.ndarray, y: np.ndarray) -> float:
     k = int(np.argmin(y))
     if k == 0 or k == len(x) - 1:
         return float(x[k])
-    a, b, _ = np.polyfit(x[k - 1:k + 2], y[k - 1:k + 2], 2)
-    return float(np.clip(-b / (2 * a), x[k - 1], x[k + 1])) if a > 0 else float(x[k])
+    (x0, x1, x2), (y0, y1, y2) = x[k - 1:k + 2], y[k - 1:k + 2]
+    # divided differences: y = y1 + b (x - x1) + a (x - x0)(x - x1)... in closed form
+    a = ((y2 - y1) / (x2 - x1) - (y1 - y0) / (x1 - x0)) / (x2 - x0)
+    if a <= 0:
+        return float(x1)
+    b = (y1 - y0) / (x1 - x0) - a * (x0 + x1)
+    return float(np.clip(-b / (2 * a), x0, x2))

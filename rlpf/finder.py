@@ -195,6 +195,7 @@ class PalletFinder:
         candidates (when a consensus is available; otherwise they stay ambiguous)."""
         cfg = self.config
         self._beam_spacing = scan.angle_increment
+        self._prepared = None  # the image's checks and camera-LRF points, once per scan
         timing = {k: 0.0 for k in ("pixelize", "hough", "template", "fit", "pcp", "total")}
         t_start = time.perf_counter()
         counts = scan.counts()
@@ -503,9 +504,13 @@ class PalletFinder:
                                                    "no camera calibration for the image")
         else:
             try:
+                cfg = getattr(self, "consensus_config", None)
+                if self._prepared is None:
+                    self._prepared = camera_consensus.prepare_image(image, camera,
+                                                                    self._points, cfg)
                 res = camera_consensus.consensus(
-                    image, camera, self._model(c.pallet), c.X_LP, self.config.laser_height,
-                    self._points, getattr(self, "consensus_config", None))
+                    self._prepared, self._prepared.camera, self._model(c.pallet), c.X_LP,
+                    self.config.laser_height, self._points, cfg)
             except Exception as e:  # noqa: BLE001 -- safety: any failure rejects
                 res = camera_consensus.ConsensusResult(
                     camera_consensus.REJECT, f"camera consensus failed: {type(e).__name__}: {e}")

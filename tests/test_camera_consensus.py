@@ -265,3 +265,93 @@ def test_candidate_straddling_two_pallets_is_rejected(renderer):
     lax = cc.ConsensusConfig(max_chamfer_px=3.0, yaw_offsets_deg=())
     straddle = cc.consensus(img, CAM, MODEL, Pose2(3.5, -0.2, 0.0), H, cfg=lax)
     assert not straddle.accepted and "does not look like" in straddle.reason
+
+
+# --------------------------------------------------------------------- entry-face check ------
+def test_face_parts_are_the_boards_of_the_entry_face():
+    """The parts judged over each fork opening are the entry face's own boards: for the EPAL's
+    800 face the cross board and the deck-board ends (not the gaps between deck boards); for
+    its 1200 face the deck board above and the bottom board below (the pocket is open between
+    them, up to the deck)."""
+    blocks, bridges = cc.face_parts_P(MODEL, H)
+    assert len(blocks) == 3 and len(bridges) == 2
+    y0, y1 = MODEL.pockets(H)[0]
+    cross = [r for r in bridges[0] if r[2:] == pytest.approx((0.100, 0.122))]
+    assert len(cross) == 1 and cross[0][:2] == pytest.approx((y0, y1))
+    deck = sorted(r for r in bridges[0] if r[2:] == pytest.approx((0.122, 0.144)))
+    # deck boards 1 (-0.4..-0.255) and 2 (-0.2125..-0.1125) over the opening -0.3..-0.0725
+    assert [r[:2] for r in deck] == [pytest.approx((-0.3, -0.255)),
+                                     pytest.approx((-0.2125, -0.1125))]
+    _, bridges_1200 = cc.face_parts_P(load_pallet("epal-1200"), H)
+    assert all(sorted(r[2:] for r in br) == [pytest.approx((0.0, 0.022)),
+                                              pytest.approx((0.122, 0.144))]
+               for br in bridges_1200)
+
+
+def _bench_case(sensor: str, k: int, renderer):
+    """Scene k of the bench's false-positive-at-scale run (seed 0), its scan and image."""
+    from sim.bench.campaign import _scale_scene
+
+    sc = _scale_scene(k, 0)
+    spec = load_scanner(sensor)
+    r, _ = sc.scan(spec, np.random.default_rng([0, k, 2]))
+    return sc, LaserScan.from_spec(spec, r), renderer.render(sc)
+
+
+def _no_false_positive(sc, res) -> None:
+    from sim.ground_truth import face_poses
+
+    faces = [X for i in range(len(sc.pallets)) for X in face_poses(sc, i)]
+    for d in res.detections:
+        assert any(np.hypot(d.X_LP.x - X.x, d.X_LP.y - X.y) < 0.10 and abs(
+            np.degrees(d.X_LP.yaw - X.yaw)) < 2.0 for X in faces), f"false positive {d}"
+
+
+def test_block_like_cluster_of_unlike_boxes_is_not_confirmed(renderer):
+    """nanoScan3, bench scene 798 (bright light): three tall boxes laid out like an EPAL's
+    front blocks, one cardboard and two grey, no pallet. The laser finds a candidate at PCP
+    81% (ambiguous) whose edges match the template (D 1.8 px, on the laser pose): the boxes
+    are not one material, so the camera must not confirm it."""
+    sc, scan, img = _bench_case("nanoscan3", 798, renderer)
+    assert not sc.pallets
+    finder = PalletFinder(["epal-800", "epal-1200", "gma-48x40-40"], "nanoscan3")
+    res = finder.find(scan, image=img, camera=CAM)
+    assert res.detections == []
+    judged = [c for c in res.candidates if c.camera is not None]
+    assert judged, "the laser candidate must reach the camera"
+    for c in judged:
+        assert c.status == REJECTED
+        assert c.camera["d_chamfer_px"] <= 2.0  # the edges alone would have confirmed it
+        assert "does not look like the front blocks" in c.camera["reason"]
+
+
+def test_candidate_straddling_two_pallets_of_the_bench_is_not_confirmed(renderer):
+    """S300, bench scene 668 (bright): two EPALs side by side 0.26 m apart; the laser's
+    best candidate puts a block on each pallet's inner blocks and an opening on the gap
+    (PCP 100%, made ambiguous by its rival, the real left pallet). Its edges match (D 1.4
+    px) but the boards over that opening are the background: rejected; the real pallet it
+    overlapped is then confirmed."""
+    sc, scan, img = _bench_case("s300", 668, renderer)
+    assert len(sc.pallets) == 2
+    finder = PalletFinder(["epal-800", "epal-1200", "gma-48x40-40"], "s300")
+    res = finder.find(scan, image=img, camera=CAM)
+    _no_false_positive(sc, res)
+    straddle = [c for c in res.candidates if c.X_LP is not None
+                and np.hypot(c.X_LP.x - 3.82, c.X_LP.y + 0.12) < 0.05]
+    assert straddle and straddle[0].status == REJECTED
+    assert "the boards over fork opening" in straddle[0].camera["reason"]
+    left = sc.X_LP(1)
+    assert any(np.hypot(d.X_LP.x - left.x, d.X_LP.y - left.y) < 0.05 for d in res.detections)
+
+
+def test_prepared_image_gives_the_same_verdict(pallet_case):
+    """The per-image work shared by the candidates of one image changes nothing."""
+    _, img, scan = pallet_case
+    pts = scan.points()[0]
+    direct = cc.consensus(img, CAM, MODEL, X_LP, H, pts)
+    prep = cc.prepare_image(img, CAM, pts)
+    for _ in range(2):
+        shared = cc.consensus(prep, CAM, MODEL, X_LP, H)
+        assert shared.to_dict() | {"time_ms": 0} == direct.to_dict() | {"time_ms": 0}
+    bad = cc.prepare_image(np.zeros_like(img), CAM, pts)
+    assert not cc.consensus(bad, CAM, MODEL, X_LP, H).accepted

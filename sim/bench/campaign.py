@@ -374,14 +374,17 @@ def speed(runner: Runner, n: int, seed: int) -> dict:
     load = os.getloadavg()[0]
     table(f"Speed of the camera consensus (640x480, one candidate, OpenCV on 1 thread; load "
           f"average {load:.1f} on {os.cpu_count()} cores during the run)",
-          ["runs", "CPU median ms", "CPU p90 ms", "wall median ms", "wall p90 ms",
+          ["runs", "CPU median ms", "CPU p90 ms", "CPU p99 ms", "wall median ms", "wall p99 ms",
            "render ms (sim only)"],
-          [[len(cpu), float(np.median(cpu)), pct(cpu, 90), float(np.median(wall)),
-            pct(wall, 90),
+          [[len(cpu), float(np.median(cpu)), pct(cpu, 90), pct(cpu, 99), float(np.median(wall)),
+            pct(wall, 99),
             float(np.median(runner.render_ms)) if runner.render_ms else float("nan")]],
-          "goal: median <= 10 ms. CPU time is this process's; wall time grows with the load")
+          "goal: median <= 10 ms. The whole step for one candidate, the per-image work (image "
+          "checks, camera-LRF points) included. CPU time is this process's; wall time grows "
+          "with the load")
     return {"cpu_median_ms": float(np.median(cpu)), "cpu_p90_ms": pct(cpu, 90),
-            "wall_median_ms": float(np.median(wall)), "load_average": load}
+            "cpu_p99_ms": pct(cpu, 99), "wall_median_ms": float(np.median(wall)),
+            "wall_p99_ms": pct(wall, 99), "load_average": load}
 
 
 def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
