@@ -356,7 +356,7 @@ class InteriorPointSolver:
                 if curv >= self.curv_kappa * float(dx @ dx) or float(dx @ dx) < 1e-24:
                     break
                 # IPOPT's rule: start from a third of the last shift that worked, then x8
-                shift = (max(1e-4, last_shift / 3.0) if shift == 0.0 else 8.0 * shift)
+                shift = max(1e-4, last_shift / 3.0) if shift == 0.0 else 8.0 * shift
                 self.curvature_fixes += 1
                 if shift > 1e8:
                     return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
