@@ -132,7 +132,7 @@ class OcpSettings:
     accuracy_substeps: int = 8  # RK4 steps per segment for the error estimate
     # "ipm": the exact-Hessian interior-point solver of docking/ipm.py first, the NLP solver
     # (``solver``) as the fallback when it does not converge; "nlp": the NLP solver only
-    cold_method: str = "nlp"
+    cold_method: str = "ipm"
     warm_method: str = "ipm"
     ipm_max_iter: int = 60
 

@@ -142,12 +142,16 @@ def test_unreachable_targets_have_typed_reasons(ocp, start, pallet, status):
 
 
 def test_solver_failures_are_not_success(spec):
-    tight = DockingOcp(spec, OcpSettings(knots=20, t_max=1.0))  # 4 m in 1 s: over the limits
-    p = tight.solve([0, 0, 0, 0.5], Pose2(7.0, 0.3, 0.0))
-    assert not p.success
-    assert p.status in (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
-                        PlanStatus.SOLVER_FAILED)
-    short = DockingOcp(spec, OcpSettings(knots=20),
+    for method in ("ipm", "nlp"):
+        tight = DockingOcp(spec, OcpSettings(knots=20, t_max=1.0, cold_method=method))
+        p = tight.solve([0, 0, 0, 0.5], Pose2(7.0, 0.3, 0.0))  # 4 m in 1 s: over the limits
+        assert not p.success
+        assert p.status in (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
+                            PlanStatus.SOLVER_FAILED)
+        tight.nlp_fallback = False  # the interior point's own verdict
+        p = tight.solve([0, 0, 0, 0.5], Pose2(7.0, 0.3, 0.0))
+        assert not p.success and p.reason
+    short = DockingOcp(spec, OcpSettings(knots=20, cold_method="nlp"),
                        solver_options={"Major iterations limit": 2})
     p = short.solve([0, 0, 0.2, 0.5], Pose2(7.0, 0.5, 0.1))
     assert p.status is PlanStatus.ITERATION_LIMIT and "iteration" in p.reason
@@ -170,10 +174,15 @@ def test_invalid_arguments_raise(spec, ocp):
 
 
 def test_ipopt_is_selectable(spec):
-    o = DockingOcp(spec, OcpSettings(knots=12, solver="ipopt"))
+    o = DockingOcp(spec, OcpSettings(knots=12, solver="ipopt", cold_method="nlp"))
     p = o.solve(START, PALLET)
     assert p.success, p.reason
     assert p.solver == "ipopt"
+    o2 = DockingOcp(spec, OcpSettings(knots=12, solver="ipopt"))  # interior point, IPOPT fallback
+    o2.ipm_time_limit = 0.0  # forces the fallback
+    p2 = o2.solve(START, PALLET)
+    assert p2.success and p2.solver == "ipm+ipopt"
+    assert "time limit" in p2.reason
 
 
 def test_csv_json_round_trip(plan, ocp, spec, tmp_path):

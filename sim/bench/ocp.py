@@ -6,7 +6,8 @@
    model ends within 1 cm / 0.2 deg of the engagement pose; limits at and between the knots.
 3. Speed at N = 20, 40, 80 over random docking problems: cold solve and warm re-solve after the
    truck moved 0.1 s along the plan and the pallet estimate moved by a few cm / tenths of a
-   degree; median and p99, split into Python callbacks and the rest (SNOPT + Drake).
+   degree; median and p99 for SNOPT and for the exact-Hessian interior point, split into the
+   numpy evaluation, the KKT linear algebra and the rest.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
                      c.get("J", float("nan")), c.get("time", 0.0), c.get("distance", 0.0),
                      c.get("steer", 0.0), c.get("drive", 0.0), plan.solve_time * 1e3])
     _table(f"Figure 13: pallet X_VP = ({pallet.x:.2f}, 0, 0) (face {FIG13_AHEAD} m ahead of the "
-           "fork tips), start at rest, N = 40, SNOPT",
+           "fork tips), start at rest, N = 40, default solver (interior point, SNOPT "
+           "fallback)",
            ["psi0 [deg]", "status", "T [s]", "s [m]", "J", "wT*T", "wS*s", "steer", "drive",
             "solve [ms]"], rows)
     report["figure13"] = [dict(zip(["psi0_deg", "status", "T", "s", "J", "J_time", "J_dist",
@@ -121,9 +123,10 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     # 3. speed ---------------------------------------------------------------------------------
     n_problems = 12 if quick else 50
     rows, speed = [], {}
-    kinds = ("cold_snopt", "cold_ipm", "warm_snopt", "warm_ipm", "warm_ipm_chain")
+    kinds = ("cold_snopt", "cold_ipm", "cold_default", "warm_snopt", "warm_ipm",
+             "warm_ipm_chain")
     for n in (20, 40, 80):
-        o = DockingOcp(spec, OcpSettings(knots=n))  # cold SNOPT, warm interior point
+        o = DockingOcp(spec, OcpSettings(knots=n, cold_method="nlp"))  # cold SNOPT, warm ipm
         oi = DockingOcp(spec, OcpSettings(knots=n, cold_method="ipm"))
         oi.nlp_fallback = False  # the interior point alone, cold
         rec: dict[str, dict[str, list]] = {k: {"t": [], "ev": [], "lin": [], "it": []}
@@ -150,6 +153,17 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
             keep("cold_ipm", pi, ev=oi._ipm.last_eval_time, lin=oi._ipm.last_linalg_time)
             plan = o.solve(st, pal, warm_start=False)
             keep("cold_snopt", plan, it=o.n_evals / len(o.defect_bindings))
+            # the default cold solve: the interior point, SNOPT when it fails (same problem)
+            if pi.success:
+                keep("cold_default", pi, ev=oi._ipm.last_eval_time,
+                     lin=oi._ipm.last_linalg_time)
+            elif plan.success:
+                rec["cold_default"]["t"].append(pi.solve_time + plan.solve_time)
+                rec["cold_default"]["ev"].append(pi.python_time + plan.python_time)
+                rec["cold_default"]["lin"].append(float("nan"))
+                rec["cold_default"]["it"].append(float("nan"))
+            else:
+                fails["cold_default"] += 1
             if not plan.success:
                 continue
             z1, pal1 = _moved(plan, o, prng)
@@ -189,10 +203,11 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
            "after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg)",
            ["N", "solve", "ok", "median [ms]", "p99 [ms]", "python med [ms]",
             "KKT linalg med [ms]", "rest med [ms]", "iterations med"], rows)
-    print("  cold_snopt: SNOPT from the kinematic guess (the default cold solve); cold_ipm: the\n"
-          "  exact-Hessian interior point alone from the same guess (failures counted, no\n"
-          "  fallback); warm_snopt: SNOPT from the warm start; warm_ipm: the interior point after\n"
-          "  a SNOPT plan (no stored multipliers; SNOPT fallback counted in the time);\n"
+    print("  cold_snopt: SNOPT from the kinematic guess; cold_ipm: the exact-Hessian interior\n"
+          "  point alone from the same guess (failures counted, no fallback); cold_default: the\n"
+          "  default, the interior point then SNOPT when it fails (sum of both times);\n"
+          "  warm_snopt: SNOPT from the warm start; warm_ipm: the interior point after a SNOPT\n"
+          "  plan (no stored multipliers; SNOPT fallback counted in the time);\n"
           "  warm_ipm_chain: the next re-solve, with the interior point's own multipliers")
     print("  python = defect/Jacobian/Hessian evaluation in numpy (for SNOPT: its Python\n"
           "  callbacks); KKT linalg = assembly and banded LU; rest = the remainder of the wall\n"

@@ -41,7 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cost weights of time (1/s) and distance (1/m); default 0.2,0.2")
     p.add_argument("--out", required=True, help="steer profile CSV (sidecar: same name .json)")
     p.add_argument("--png", default=None, help="also plot the manoeuvre (Figure 13 style)")
-    p.add_argument("--solver", choices=("snopt", "ipopt"), default="snopt")
+    p.add_argument("--solver", choices=("ipm", "snopt", "ipopt"), default="ipm",
+                   help="ipm: the exact-Hessian interior point, SNOPT if it fails (default); "
+                        "snopt / ipopt: that NLP solver alone")
     p.add_argument("--knots", type=int, default=40, help="collocation segments N (default 40)")
     p.add_argument("--entry-speed", type=float, default=0.3, help="speed at engagement (m/s)")
     p.add_argument("--standoff", type=float, default=0.0,
@@ -75,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
     outputs = [out, sidecar_path(out)] + ([Path(args.png)] if args.png else [])
     check_writable(outputs, args.force)  # refuse before spending time on the solve
     spec = load_vehicle(args.vehicle)
-    ocp = DockingOcp(spec, OcpSettings(knots=args.knots, solver=args.solver,
+    nlp = "snopt" if args.solver == "ipm" else args.solver
+    ocp = DockingOcp(spec, OcpSettings(knots=args.knots, solver=nlp,
+                                       cold_method="ipm" if args.solver == "ipm" else "nlp",
                                        entry_speed=args.entry_speed, standoff=args.standoff),
                      weights=weights)
     plan = ocp.solve(start, pallet)
