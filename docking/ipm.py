@@ -98,8 +98,8 @@ class InteriorPointSolver:
         self.last_eval_time = self.last_linalg_time = float("nan")
         self.curvature_fixes = 0
         self.debug = False
-        self.warm_mu = 1e-6  # initial barrier parameter of a warm start
-        self.warm_push = 1e-4  # relative push of a warm start into the bounds
+        self.warm_mu = 1e-7  # initial barrier parameter of a warm start
+        self.warm_push = 1e-5  # relative push of a warm start into the bounds
         self.semi_warm_mu = 1e-6  # initial barrier parameter of a warm start without multipliers
         self.curv_kappa = 1e-10  # curvature test: dx'W dx >= kappa |dx|^2
 
