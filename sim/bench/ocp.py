@@ -145,7 +145,9 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
             r["t"].append(plan.solve_time)
             r["ev"].append(plan.python_time if ev is None else ev)
             r["lin"].append(float("nan") if lin is None else lin)
-            r["it"].append(float(plan.iterations if it is None else it))
+            if it is None:
+                it = plan.iterations if plan.iterations is not None else float("nan")
+            r["it"].append(float(it))
 
         for _ in range(n_problems):
             st, pal = _random_problem(prng, tip)
