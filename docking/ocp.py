@@ -160,6 +160,8 @@ class DockingPlan:
     end_error_estimate: tuple[float, float] = (0.0, 0.0)  # m, rad (see estimate_end_error)
     warm: bool = False
     settings: dict = field(default_factory=dict)
+    cpu_time: float = float("nan")  # s, CPU time of the solver call (this process): what the
+    #   solve takes on a dedicated core when the machine is shared
 
     @property
     def success(self) -> bool:
@@ -532,24 +534,25 @@ class DockingOcp:
                         f"{np.degrees(st.accuracy_yaw):.2f} deg); use more knots")
             return plan
 
-        ipm_time = ipm_py = 0.0
+        ipm_time = ipm_py = ipm_cpu = 0.0
         ipm_note = ""
         if (st.warm_method if warm else st.cold_method) == "ipm":
             if self._ipm is None:
                 from docking.ipm import InteriorPointSolver
 
                 self._ipm = InteriorPointSolver(self)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = self._ipm.solve(x0, warm=warm, max_iter=st.ipm_max_iter,
                                   time_limit=self.ipm_time_limit)
             ipm_time = time.perf_counter() - t0
+            ipm_cpu = time.process_time() - c0
             ipm_py = out.eval_time
             self.n_evals = out.iterations
             if out.converged:
                 plan = make_plan(out.x, PlanStatus.SUCCESS,
                                  f"converged (interior point, {out.iterations} iterations)",
                                  "ipm", ipm_time, ipm_py, None)
-                plan.iterations = out.iterations
+                plan.iterations, plan.cpu_time = out.iterations, ipm_cpu
                 if plan.success:
                     self._last = plan
                     return plan
@@ -561,18 +564,22 @@ class DockingOcp:
                 if not self.nlp_fallback:
                     status = (PlanStatus.ITERATION_LIMIT if "limit" in out.reason
                               or "no convergence" in out.reason else PlanStatus.SOLVER_FAILED)
-                    return make_plan(out.x, status,
+                    plan = make_plan(out.x, status,
                                      f"interior point did not converge: {out.reason}", "ipm",
                                      ipm_time, ipm_py, None)
+                    plan.cpu_time = ipm_cpu
+                    return plan
         self.python_time = 0.0
         self.n_evals = 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = self._solver.Solve(self.prog, x0, self._options())
         solve_time = time.perf_counter() - t0 + ipm_time
+        cpu_time = time.process_time() - c0 + ipm_cpu
         status, reason, info, _ = self._classify(result)
         method = st.solver if not ipm_note else f"ipm+{st.solver}"
         plan = make_plan(result.GetSolution(), status, reason + ipm_note, method, solve_time,
                          self.python_time + ipm_py, info)
+        plan.cpu_time = cpu_time
         if plan.success:
             self._last = plan
             self._ipm_reset_multipliers()  # they belong to an older solution
@@ -705,7 +712,7 @@ def plan_summary(plan: DockingPlan) -> dict:
     """JSON-friendly summary of a plan (no arrays)."""
     return {"status": plan.status.value, "reason": plan.reason, "T": plan.T,
             "distance": plan.distance if plan.z.size else float("nan"), "cost": plan.cost,
-            "solver": plan.solver, "solve_time": plan.solve_time,
+            "solver": plan.solver, "solve_time": plan.solve_time, "cpu_time": plan.cpu_time,
             "python_time": plan.python_time, "solver_info": plan.solver_info,
             "max_violation": plan.max_violation, "warm_start": plan.warm,
             "end_error_estimate": {"position_m": plan.end_error_estimate[0],

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -129,8 +130,8 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         o = DockingOcp(spec, OcpSettings(knots=n, cold_method="nlp"))  # cold SNOPT, warm ipm
         oi = DockingOcp(spec, OcpSettings(knots=n, cold_method="ipm"))
         oi.nlp_fallback = False  # the interior point alone, cold
-        rec: dict[str, dict[str, list]] = {k: {"t": [], "ev": [], "lin": [], "it": []}
-                                           for k in kinds}
+        rec: dict[str, dict[str, list]] = {k: {"t": [], "cpu": [], "ev": [], "lin": [],
+                                               "it": []} for k in kinds}
         fails = {k: 0 for k in kinds}
         fallbacks = 0
         prng = np.random.default_rng(seed + n)
@@ -143,6 +144,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
                 return
             r = rec[kind]
             r["t"].append(plan.solve_time)
+            r["cpu"].append(plan.cpu_time)
             r["ev"].append(plan.python_time if ev is None else ev)
             r["lin"].append(float("nan") if lin is None else lin)
             if it is None:
@@ -161,6 +163,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
                      lin=oi._ipm.last_linalg_time)
             elif plan.success:
                 rec["cold_default"]["t"].append(pi.solve_time + plan.solve_time)
+                rec["cold_default"]["cpu"].append(pi.cpu_time + plan.cpu_time)
                 rec["cold_default"]["ev"].append(pi.python_time + plan.python_time)
                 rec["cold_default"]["lin"].append(float("nan"))
                 rec["cold_default"]["it"].append(float("nan"))
@@ -194,17 +197,19 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         for kind in kinds:
             r = rec[kind]
             t = np.array(r["t"]) * 1e3
+            cpu = np.array(r["cpu"]) * 1e3
             ev = np.array(r["ev"]) * 1e3
             lin = np.array(r["lin"]) * 1e3
             rows.append([n, kind, f"{len(t)}/{len(t) + fails[kind]}", _pct(t, 50), _pct(t, 99),
-                         _pct(ev, 50), _pct(lin, 50) if np.isfinite(lin).any() else "-",
+                         _pct(cpu, 50), _pct(cpu, 99), _pct(ev, 50),
+                         _pct(lin, 50) if np.isfinite(lin).any() else "-",
                          _pct(t - ev, 50), _pct(r["it"], 50)])
         print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s; interior-point warm "
               f"re-solves that fell back to SNOPT: {fallbacks})", flush=True)
     _table(f"Speed: {n_problems} random docking problems per N, one thread (warm = re-solve "
            "after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg)",
-           ["N", "solve", "ok", "median [ms]", "p99 [ms]", "python med [ms]",
-            "KKT linalg med [ms]", "rest med [ms]", "iterations med"], rows)
+           ["N", "solve", "ok", "wall med [ms]", "wall p99", "CPU med [ms]", "CPU p99",
+            "python med", "KKT linalg med", "rest med", "iter med"], rows)
     print("  cold_snopt: SNOPT from the kinematic guess; cold_ipm: the exact-Hessian interior\n"
           "  point alone from the same guess (failures counted, no fallback); cold_default: the\n"
           "  default, the interior point then SNOPT when it fails (sum of both times);\n"
@@ -214,7 +219,10 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     print("  python = defect/Jacobian/Hessian evaluation in numpy (for SNOPT: its Python\n"
           "  callbacks); KKT linalg = assembly and banded LU; rest = the remainder of the wall\n"
           "  time (SNOPT + Drake's wrapper, or the interior point's own bookkeeping)")
-    print("  iterations: interior-point iterations, or SNOPT function evaluations")
+    print("  iterations: interior-point iterations, or SNOPT function evaluations; CPU = this\n"
+          "  process's CPU time during the solve (its time on a dedicated core); the other\n"
+          "  columns are wall times. Machine load during the run: "
+          f"{os.getloadavg()[0]:.1f} (1-min average, {os.cpu_count()} cores)")
     print("  goals at N = 40: cold <= 150 ms, warm <= 20 ms (median)")
     report["speed"] = speed
     report["speed_table"] = rows
