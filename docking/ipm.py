@@ -95,6 +95,7 @@ class InteriorPointSolver:
                                      ocp._zidx[1:, R], ocp._zidx[1:, U]])
         self.warm: _Warm | None = None
         self._pattern: tuple | None = None
+        self._bindings: tuple | None = None
         self.last_eval_time = self.last_linalg_time = float("nan")
         self.curvature_fixes = 0
         self.debug = False
@@ -105,26 +106,30 @@ class InteriorPointSolver:
 
     # --- problem data ---------------------------------------------------------------------------
     def _problem(self):
-        """Cost (Q, c) over x and bounds over (x, s), from the Drake program as it is now."""
+        """Cost (Q, c) over x and bounds over (x, s), from the Drake program as it is now (the
+        bindings' variable indices are looked up once)."""
         prog, ocp, n = self.ocp.prog, self.ocp, self.n
+        if self._bindings is None:
+            idx = lambda b: np.array(prog.FindDecisionVariableIndices(b.variables()))  # noqa: E731
+            self._bindings = ([(b, idx(b)) for b in prog.quadratic_costs()],
+                              [(b, idx(b)) for b in prog.linear_costs()],
+                              [(b, idx(b)) for b in (ocp.zbox, ocp.wbox, ocp.tbox)])
+        quad, lin, boxes = self._bindings
         rr, cc, vv = [], [], []
         c = np.zeros(n)
-        for cb in prog.quadratic_costs():
-            idx = np.array(prog.FindDecisionVariableIndices(cb.variables()))
+        for cb, idx in quad:
             Q = cb.evaluator().Q()
             i, j = np.nonzero(Q)
             rr.append(idx[i])
             cc.append(idx[j])
             vv.append(Q[i, j])
             c[idx] += cb.evaluator().b()
-        for cb in prog.linear_costs():
-            idx = np.array(prog.FindDecisionVariableIndices(cb.variables()))
+        for cb, idx in lin:
             c[idx] += cb.evaluator().a()
         Q = sps.csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))),
                            shape=(n, n))
         lb, ub = np.full(self.nv, -np.inf), np.full(self.nv, np.inf)
-        for b in (ocp.zbox, ocp.wbox, ocp.tbox):
-            idx = np.array(prog.FindDecisionVariableIndices(b.variables()))
+        for b, idx in boxes:
             lb[idx] = b.evaluator().lower_bound()
             ub[idx] = b.evaluator().upper_bound()
         a_lat = ocp.spec.lateral_accel_max
@@ -227,6 +232,8 @@ class InteriorPointSolver:
         hasu = np.isfinite(ub[free])
         lbf, ubf = lb[free], ub[free]
         qvals = Qc.data[qmask]
+        jrm, jcm = jr[jmask], jc[jmask]
+        w_r, w_c = np.r_[hr[hmask], qr[qmask]], np.r_[hc[hmask], qc[qmask]]
 
         # initial point: x0 with the slacks at u r, pushed strictly inside the bounds
         use_warm = (warm and self.warm is not None and self.warm.zl.shape == (nf,)
@@ -308,9 +315,10 @@ class InteriorPointSolver:
             su = np.where(hasu, ubf - vf, 1.0)
             gx = np.zeros(nv)
             gx[:n] = Q @ v[:n] + c
-            J = sps.csr_matrix((jv[jmask], (jr[jmask], jc[jmask])), shape=(m, nf))
+            jvm = jv[jmask]
+            Jty = np.bincount(jcm, weights=jvm * y[jrm], minlength=nf)  # J' y
             gf = gx[free]
-            rd = gf + J.T @ y - zl + zu
+            rd = gf + Jty - zl + zu
             viol = float(np.max(np.abs(cv)))
             s_d = max(100.0, (np.sum(np.abs(y)) + np.sum(zl) + np.sum(zu)) / (m + 2 * nf)) / 100
             comp = np.max(np.r_[np.where(hasl, sl * zl, 0.0), np.where(hasu, su * zu, 0.0)])
@@ -336,15 +344,12 @@ class InteriorPointSolver:
             t_ev += time.perf_counter() - t0
             t0 = time.perf_counter()
             sig = np.where(hasl, zl / sl, 0.0) + np.where(hasu, zu / su, 0.0)
-            grad_b = gf + J.T @ y - np.where(hasl, mu / sl, 0.0) + np.where(hasu, mu / su, 0.0)
+            grad_b = gf + Jty - np.where(hasl, mu / sl, 0.0) + np.where(hasu, mu / su, 0.0)
             rhs = -np.r_[grad_b, cv]
             shift = 0.0
-            Wh = sps.csr_matrix((np.r_[hv[hmask], qvals], (np.r_[hr[hmask], qr[qmask]],
-                                                            np.r_[hc[hmask], qc[qmask]])),
-                                shape=(nf, nf))
+            w_vals = np.r_[hv[hmask], qvals]  # the Hessian entries, for the curvature test
             while True:
-                vals = np.concatenate([hv[hmask], qvals, sig + shift, jv[jmask], jv[jmask],
-                                       np.full(m, -1e-9)])
+                vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(m, -1e-9)])
                 if not kkt.factor(vals):
                     return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
                                       "singular KKT matrix")
@@ -352,7 +357,8 @@ class InteriorPointSolver:
                 if not np.all(np.isfinite(sol)):
                     return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol, "non-finite step")
                 dx = sol[:nf]
-                curv = float(dx @ (Wh @ dx)) + float(dx @ ((sig + shift) * dx))
+                curv = (float(np.sum(w_vals * dx[w_r] * dx[w_c]))
+                        + float(dx @ ((sig + shift) * dx)))
                 if curv >= self.curv_kappa * float(dx @ dx) or float(dx @ dx) < 1e-24:
                     break
                 # IPOPT's rule: start from a third of the last shift that worked, then x8
