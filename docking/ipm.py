@@ -357,9 +357,13 @@ class InteriorPointSolver:
                 if not np.all(np.isfinite(sol)):
                     return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol, "non-finite step")
                 dx = sol[:nf]
-                curv = (float(np.sum(w_vals * dx[w_r] * dx[w_c]))
-                        + float(dx @ ((sig + shift) * dx)))
-                if curv >= self.curv_kappa * float(dx @ dx) or float(dx @ dx) < 1e-24:
+                # curvature along the tangential component d_t of the step (J d_t = 0, the
+                # solution for the right-hand side (-grad, 0)): the normal component may see
+                # negative curvature without harm (Chiang and Zavala 2016)
+                dt = kkt.solve(np.r_[-grad_b, np.zeros(m)])[:nf]
+                curv = (float(np.sum(w_vals * dt[w_r] * dt[w_c]))
+                        + float(dt @ ((sig + shift) * dt)))
+                if curv >= self.curv_kappa * float(dt @ dt) or float(dt @ dt) < 1e-24:
                     break
                 # IPOPT's rule: start from a third of the last shift that worked, then x8
                 shift = max(1e-4, last_shift / 3.0) if shift == 0.0 else 8.0 * shift
