@@ -203,7 +203,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
             rows.append([n, kind, f"{len(t)}/{len(t) + fails[kind]}", _pct(t, 50), _pct(t, 99),
                          _pct(cpu, 50), _pct(cpu, 99), _pct(ev, 50),
                          _pct(lin, 50) if np.isfinite(lin).any() else "-",
-                         _pct(t - ev, 50), _pct(r["it"], 50)])
+                         _pct(t - ev - np.nan_to_num(lin), 50), _pct(r["it"], 50)])
         print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s; interior-point warm "
               f"re-solves that fell back to SNOPT: {fallbacks})", flush=True)
     _table(f"Speed: {n_problems} random docking problems per N, one thread (warm = re-solve "
@@ -218,7 +218,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
           "  warm_ipm_chain: the next re-solve, with the interior point's own multipliers")
     print("  python = defect/Jacobian/Hessian evaluation in numpy (for SNOPT: its Python\n"
           "  callbacks); KKT linalg = assembly and banded LU; rest = the remainder of the wall\n"
-          "  time (SNOPT + Drake's wrapper, or the interior point's own bookkeeping)")
+          "  time (SNOPT + Drake's wrapper, or the interior point's own vector bookkeeping)")
     print("  iterations: interior-point iterations, or SNOPT function evaluations; CPU = this\n"
           "  process's CPU time during the solve (its time on a dedicated core); the other\n"
           "  columns are wall times. Machine load during the run: "
