@@ -8,9 +8,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from docking.dynamics import NX, PSI, U, VehicleParams, X, Y
+from docking.dynamics import DELTA, NX, PSI, R, U, V, VehicleParams, X, Y
 from docking.profile import read_profile
-from models.errors import OutputExistsError
+from models.errors import OutputExistsError, RlpfDockError
 from models.frames import Pose2
 from models.polygons import convex_polygons_intersect as convex_intersect
 from models.scanner import load_scanner
@@ -155,14 +155,20 @@ def test_filter_fuses_and_gates_outliers():
 
 # ---------------------------------------------------------------------------------- controller
 class FlakyPlanner(DockingPlanner):
-    """A real planner that fails on demand (to test the fallbacks)."""
+    """A real planner that fails, or reports a slow solve, on demand (to test the
+    fallbacks)."""
 
     fail = False
+    solve_time = None  # s: the wall and CPU time each solve reports (slow, fast machine)
 
-    def plan(self, z0, X_OP, warm=True):
+    def plan(self, z0, X_OP, warm=True, time_limit=None):
+        self.calls = getattr(self, "calls", 0) + 1
         if self.fail:
             return PlanResult(False, "solver_failed", "injected failure", 1e-4)
-        return super().plan(z0, X_OP, warm)
+        res = super().plan(z0, X_OP, warm, time_limit)
+        if self.solve_time is not None:
+            res.solve_time = res.cpu_time = self.solve_time
+        return res
 
 
 def _controller_ctx(spec, params, planner, cfg):
@@ -179,9 +185,17 @@ def _status(ctl, ctx):
     return ctl.GetOutputPort("status").Eval(ctx)
 
 
+def _set_status(ctl, ctx, **kw):
+    from dataclasses import replace
+
+    st = replace(_status(ctl, ctx), **kw)
+    ctx.get_mutable_abstract_state(0).set_value(st)
+
+
 def test_controller_ports_rate_and_fallback(spec, params):
     cfg = ControllerConfig(max_failures=3)
     planner = FlakyPlanner(spec, params, cfg)
+    planner.solve_time = 0.05  # within the budget, whatever the machine's load
     ctl, ctx = _controller_ctx(spec, params, planner, cfg)
     assert ctl.GetOutputPort("command").size() == 2
     assert ctl.GetOutputPort("setpoints").size() == 5
@@ -190,29 +204,40 @@ def test_controller_ports_rate_and_fallback(spec, params):
     sim.AdvanceTo(0.01)  # tick at t = 0: the first (cold) plan
     st = _status(ctl, ctx)
     assert st.tick == 1 and st.phase == "approach" and st.plan_id == 1
+    # a cold plan from rest starts once it is solved (its wall time): held until then
+    t0 = float(np.ceil(st.t_set / 0.1 + 1e-9) * 0.1) + 0.1  # the second re-plan tick after
+    sim.AdvanceTo(t0 - 0.01)
     assert ctl.GetOutputPort("command").Eval(ctx)[1] > 0  # drives off
-    sim.AdvanceTo(0.09)
-    assert _status(ctl, ctx).tick == 5 and len(_status(ctl, ctx).results) == 1
+    n, pid = len(_status(ctl, ctx).results), _status(ctl, ctx).plan_id
     planner.fail = True
-    sim.AdvanceTo(0.11)  # re-plan at 0.1 s fails: the last plan is kept, driven slower
+    sim.AdvanceTo(t0 + 0.01)  # the re-plan fails: the last plan is kept, driven slower
     st = _status(ctl, ctx)
-    assert len(st.results) == 2 and st.failures == 1 and st.plan_id == 1
+    assert len(st.results) == n + 1 and st.failures == 1 and st.plan_id == pid
     assert st.traj is not None and st.phase == "approach"
     assert st.lam == pytest.approx(cfg.slow_factor)
-    sim.AdvanceTo(0.31)  # failures at 0.2 and 0.3 s: three in a row -> stop
+    sim.AdvanceTo(t0 + 0.21)  # two more failures: the plan still fits the estimate and the
+    st = _status(ctl, ctx)  # truck is on its path: driven on, slowed
+    assert st.failures == 3 and st.phase == "approach" and st.plan_id == pid
+    assert st.lam == pytest.approx(cfg.slow_factor)
+    # the pallet estimate moves 10 cm (a fresh detection): the old plan is no longer valid
+    est = PalletEstimate(np.array([spec.forks.tip_x + 3.0, 0.3, 0.1]), np.eye(3) * 1e-6,
+                         stamp=t0 + 0.2)
+    ctl.GetInputPort("pallet_estimate").FixValue(ctx, est)
+    sim.AdvanceTo(t0 + 0.31)
     st = _status(ctl, ctx)
-    assert st.failures == 3 and st.phase == "stop"
+    assert st.failures == 4 and st.phase == "stop" and "no longer valid" in st.events[-1][1]
     ctl.GetInputPort("estimated_state").FixValue(ctx, _state(u=0.5))
-    sim.AdvanceTo(0.33)
+    sim.AdvanceTo(t0 + 0.33)
     assert ctl.GetOutputPort("command").Eval(ctx)[1] < 0  # brakes
     planner.fail = False
     ctl.GetInputPort("estimated_state").FixValue(ctx, _state(u=0.0))
-    sim.AdvanceTo(0.51)  # stopped, fresh certain estimate: back to approach, but the next
-    st = _status(ctl, ctx)  # cold attempt waits retry_interval after the last one (t = 0)
-    assert st.phase == "approach" and st.traj is None and st.plan_id == 1
-    sim.AdvanceTo(1.01)
+    sim.AdvanceTo(t0 + 0.41)  # stopped, fresh certain estimate: back to approach
     st = _status(ctl, ctx)
-    assert st.plan_id == 2 and st.traj is not None
+    assert st.phase == "approach" and st.traj is None and st.plan_id == pid
+    sim.AdvanceTo(t0 + 1.41)  # and a cold plan (retry_interval after the last cold one)
+    st = _status(ctl, ctx)
+    assert st.plan_id > pid and st.traj is not None
+    assert not st.results[n + 4][1]["warm"]  # the first plan after the stop is cold
 
 
 def test_controller_stops_when_too_uncertain_to_enter(spec, params):
@@ -232,6 +257,185 @@ def test_controller_stops_when_too_uncertain_to_enter(spec, params):
     st = _status(ctl, ctx)
     assert st.phase == "backoff"
     assert ctl.GetOutputPort("setpoints").Eval(ctx)[2] < 0
+
+
+def test_controller_discards_a_solve_over_budget(spec, params):
+    """A re-plan that overruns solve_budget while the truck moves is a failure: the last valid
+    plan is kept (slower), the late plan is not used."""
+    cfg = ControllerConfig(solve_budget=0.25)
+    planner = FlakyPlanner(spec, params, cfg)
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)  # the first (cold) plan from rest: accepted
+    st = _status(ctl, ctx)
+    assert st.plan_id == 1 and st.traj is not None
+    t0 = float(np.ceil(st.t_set / 0.1 + 1e-9) * 0.1)  # the first re-plan tick after it
+    est = PalletEstimate(np.array([spec.forks.tip_x + 3.0, 0.2, 0.1]), np.eye(3) * 1e-6,
+                         stamp=t0)
+    ctl.GetInputPort("pallet_estimate").FixValue(ctx, est)
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=0.05, u=0.5))  # now moving
+    planner.solve_time = 0.3  # every solve now takes 0.3 s > 0.25 s of wall time
+    sim.AdvanceTo(t0 + 0.01)
+    st = _status(ctl, ctx)
+    assert st.results[-1][1]["status"] == "over_budget" and not st.results[-1][1]["ok"]
+    assert st.plan_id == 1 and st.failures == 1 and st.phase == "approach"
+    assert st.lam == pytest.approx(cfg.slow_factor)
+    assert "budget" in st.events[-1][1]
+    planner.solve_time = 0.05
+    sim.AdvanceTo(t0 + 0.11)
+    st = _status(ctl, ctx)
+    assert st.plan_id == 2 and st.failures == 0 and st.lam == 1.0
+
+
+def test_controller_holds_still_while_a_cold_plan_from_rest_is_solved(spec, params):
+    """A cold plan from rest that took longer than the budget is used, but only after the
+    solve's wall time: the truck brakes until then, and does not re-plan meanwhile."""
+    cfg = ControllerConfig(solve_budget=0.25)
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.solve_time = 0.5
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    st = _status(ctl, ctx)
+    assert st.plan_id == 1 and st.t_set >= 0.5
+    sim.AdvanceTo(0.41)  # still "solving": held, no new solve
+    st = _status(ctl, ctx)
+    assert planner.calls == 1 and ctl.GetOutputPort("command").Eval(ctx)[1] <= 0.0
+    assert ctl.GetOutputPort("setpoints").Eval(ctx)[2] == 0.0
+    sim.AdvanceTo(st.t_set + 0.05)
+    assert ctl.GetOutputPort("command").Eval(ctx)[1] > 0  # drives off on the plan
+
+
+def test_controller_resumes_on_the_prior_when_nothing_was_seen(spec, params):
+    """Stopped far from the pallet with no detection yet (the prior only): it straightens the
+    wheel, resumes and plans cold from rest instead of waiting forever for a detection."""
+    cfg = ControllerConfig()
+    planner = FlakyPlanner(spec, params, cfg)
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    est = PalletEstimate(np.array([spec.forks.tip_x + 3.0, 0.2, 0.1]), np.eye(3) * 0.09)
+    ctl.GetInputPort("pallet_estimate").FixValue(ctx, est)  # stamp -inf: prior only
+    z = _state()
+    z[DELTA] = 0.3
+    ctl.GetInputPort("estimated_state").FixValue(ctx, z)
+    _set_status(ctl, ctx, phase="stop")
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    assert ctl.GetOutputPort("command").Eval(ctx)[0] < 0  # at rest: straightens the wheel
+    assert _status(ctl, ctx).phase == "stop"  # not with the wheel turned
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state())
+    sim.AdvanceTo(0.11)
+    assert _status(ctl, ctx).phase == "approach"
+    sim.AdvanceTo(0.21)
+    assert _status(ctl, ctx).traj is not None
+
+
+def test_cold_plan_from_rest_ignores_the_gyro_bias(spec, params):
+    """At rest the odometry estimate still carries the gyro bias and noise in r (and v and
+    tire forces derived from it); the cold plan starts from the measured pose and steer angle
+    with every rate zero, and is found (before, it was infeasible: failed re-approaches)."""
+    from sim.closed_loop.controller import rest_state
+    from sim.closed_loop.odometry import estimate_from_odometry
+
+    s = np.zeros(8)
+    s[:3] = [0.1, -0.2, 0.05]
+    s[3], s[4], s[5] = 0.003, 0.004, 0.02  # u noise, r = bias + noise, steer angle
+    z = estimate_from_odometry(s, params)
+    assert z[R] != 0.0 and z[V] != 0.0
+    zr = rest_state(z)
+    np.testing.assert_array_equal(zr[[X, Y, PSI, DELTA]], z[[X, Y, PSI, DELTA]])
+    assert not np.any(np.delete(zr, [X, Y, PSI, DELTA]))
+    cfg = ControllerConfig()
+    planner = FlakyPlanner(spec, params, cfg)
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    ctl.GetInputPort("estimated_state").FixValue(ctx, z)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    st = _status(ctl, ctx)
+    assert st.plan_id == 1 and st.results[0][1]["ok"], st.results
+
+
+def test_hand_over_to_insert_only_when_the_line_follower_can_align(spec, params):
+    """At the plan's end the truck hands over to the insertion only near the pocket axis;
+    far off it (the plan was made on an older estimate) it stops and backs off."""
+    cfg = ControllerConfig()
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.solve_time = 0.05
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    st = _status(ctl, ctx)
+    X_OP = Pose2(*st.X_OP)
+    for off, phase in ((0.02, "insert"), (0.2, "stop")):
+        # at the engagement pose (tips standoff before the face), `off` m to the side
+        X_OV = X_OP @ Pose2(-(spec.forks.tip_x + cfg.standoff), off, 0.0)
+        _set_status(ctl, ctx, phase="approach", tau0=st.traj.T - 0.5, t_set=0.1, lam=1.0,
+                    traj=st.traj)
+        ctl.GetInputPort("estimated_state").FixValue(ctx, _state(X_OV.x, X_OV.y, X_OV.yaw,
+                                                                 cfg.entry_speed))
+        t = ctx.get_time()
+        sim.AdvanceTo(t + 0.1)
+        st2 = _status(ctl, ctx)
+        assert st2.phase == phase, st2.events[-1]
+        if phase == "stop":
+            assert st2.must_backoff and "too far to insert" in st2.events[-1][1]
+    # a failed re-plan 1.5 s before the plan's end, 0.2 m off the axis: not yet a hand-over
+    # (nor a back-off): it drives on on the last plan, slowed
+    X_OV = X_OP @ Pose2(-(spec.forks.tip_x + cfg.standoff) - 0.5, 0.2, 0.0)
+    _set_status(ctl, ctx, phase="approach", tau0=st.traj.T - 1.5, t_set=ctx.get_time(),
+                lam=1.0, traj=st.traj, must_backoff=False, failures=0)
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(X_OV.x, X_OV.y, X_OV.yaw,
+                                                             cfg.entry_speed))
+    planner.fail = True
+    sim.AdvanceTo(ctx.get_time() + 0.1)
+    st2 = _status(ctl, ctx)
+    assert st2.phase == "approach" and st2.failures == 1 and not st2.must_backoff
+    assert st2.lam == pytest.approx(cfg.slow_factor)
+
+
+def test_backoff_reverses_along_the_pocket_axis_until_reachable(spec, params):
+    """The back-off steers onto the estimated pocket axis while reversing (the steered rear
+    wheel leads) and ends only when the tips are backoff_tip_distance before the face and
+    the engagement pose is reachable; after max_backoffs the controller gives up."""
+    cfg = ControllerConfig(max_backoffs=1)
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.fail = True
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    X_OP = np.array([spec.forks.tip_x + 0.15, 0.0, 0.0])  # tips 15 cm before the face
+    ctl.GetInputPort("pallet_estimate").FixValue(
+        ctx, PalletEstimate(X_OP, np.diag([0.001 ** 2] * 2 + [0.001 ** 2]), stamp=0.0))
+    _set_status(ctl, ctx, phase="stop", must_backoff=True)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.11)
+    assert _status(ctl, ctx).phase == "backoff"
+    # 5 cm left of the axis (front axle), heading parallel: steer to get back onto it
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=-0.5, y=0.05, u=-0.25))
+    sim.AdvanceTo(0.13)
+    d_left = ctl.GetOutputPort("setpoints").Eval(ctx)[0]
+    assert ctl.GetOutputPort("setpoints").Eval(ctx)[2] < 0  # reversing
+    # reversing with the rear wheel steered: tan(delta) = L (k_lat e - k_head th) > 0
+    assert d_left == pytest.approx(np.arctan(params.wheelbase * cfg.backoff_k_lat * 0.05),
+                                   rel=1e-6)
+    # front axle on the axis, heading 2 deg to the left: steer the other way
+    L, th = params.wheelbase, np.radians(2.0)
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=-0.5, y=-L * np.sin(th),
+                                                             psi=th, u=-0.25))
+    sim.AdvanceTo(0.15)
+    assert ctl.GetOutputPort("setpoints").Eval(ctx)[0] < 0
+    # 1.3 m back (more than backoff_distance), tips only 1.45 m before the face: go on
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=-1.3, u=-0.25))
+    sim.AdvanceTo(0.31)
+    assert _status(ctl, ctx).phase == "backoff"
+    x_far = 0.15 - cfg.backoff_tip_distance - 0.05  # tips 5 cm beyond backoff_tip_distance
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=x_far, u=-0.25))
+    sim.AdvanceTo(0.41)
+    st = _status(ctl, ctx)
+    assert st.phase == "stop" and "engagement reachable" in st.events[-1][1]
+    # the OCP still fails from there: no second back-off (max_backoffs = 1), it gives up
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=x_far))
+    _set_status(ctl, ctx, must_backoff=True)
+    sim.AdvanceTo(0.61)
+    st = _status(ctl, ctx)
+    assert st.gave_up and st.phase == "stop" and "giving up" in st.cause()
 
 
 # ---------------------------------------------------------------------------------- outcome
@@ -311,6 +515,59 @@ def test_camera_ports_and_rate(spec):
     assert cam.count == 2
     img = cam.GetOutputPort("image").Eval(cam.GetMyContextFromRoot(sim.get_context()))
     assert img["image"].ndim == 3 and img["stamp"] == pytest.approx(0.1)
+
+
+# ---------------------------------------------------------------------------------- bench
+def test_bench_docking_seeds_and_quick():
+    from sim.bench.docking import N_FULL, trial_line, trial_seeds
+    from sim.cli import build_parser
+    from sim.cli.bench import parse_seeds
+
+    full = trial_seeds(seed=0)
+    assert len(full) == N_FULL == 100
+    quick = trial_seeds(quick=True)
+    assert len(quick) == 10 and quick == full[:10]  # the quick run is the full run's start
+    assert trial_seeds(seed=2, trials=3) == [2000, 2001, 2002]
+    assert trial_seeds(seeds=[17, 3]) == [17, 3]
+    assert parse_seeds("3, 17,3") == [3, 17]
+    args = build_parser("bench").parse_args(["bench", "docking", "--seeds", "3,17"])
+    assert args.seeds == "3,17"
+    with pytest.raises(RlpfDockError):
+        parse_seeds("3,x")
+    line = trial_line({"seed": 4, "success": False, "lat_ins": float("nan"),
+                       "head_ins": float("nan"), "sim_time": 60.0, "wall": 1.0,
+                       "replans": 2, "failed": 1, "solves": [0.1], "reasons": ["not in"],
+                       "cause": "ended in stop; last: approach -> stop: no valid plan"})
+    assert line.startswith("seed 4: FAILED") and "cause: ended in stop" in line
+
+
+def test_random_scenarios_span_the_issue_ranges(spec):
+    """Pallet 3-6 m ahead of the fork tips, up to 1.5 m to the side, 20 deg; the prior off by
+    up to 0.5 m and 15 deg (the bench's trials, checked over its 100 seeds)."""
+    d, y, yaw, dp, dyaw = [], [], [], [], []
+    for seed in range(100):
+        sc = random_docking_scenario(seed, spec)
+        P, Q = sc.scene.pallets[0].X_WP, sc.prior_X_WP
+        d.append(P.x - spec.forks.tip_x)
+        y.append(P.y)
+        yaw.append(np.degrees(P.yaw))
+        dp.append(np.hypot(Q.x - P.x, Q.y - P.y))
+        dyaw.append(np.degrees(Q.yaw - P.yaw))
+    assert 3.0 <= min(d) and max(d) <= 6.0 and max(d) - min(d) > 2.5
+    assert max(np.abs(y)) <= 1.5 and max(np.abs(y)) > 1.3
+    assert max(np.abs(yaw)) <= 20.0 and max(np.abs(yaw)) > 18.0
+    assert max(dp) <= 0.5 and max(dp) > 0.4
+    assert max(np.abs(dyaw)) <= 15.0 and max(np.abs(dyaw)) > 13.0
+
+
+def test_bench_plant_parameters_off_by_up_to_20_percent(params):
+    from sim.closed_loop.plant import PERTURBED, perturb_params
+
+    ratios = []
+    for seed in range(50):
+        p = perturb_params(params, np.random.default_rng([seed, 0x9A7A]), 0.2)
+        ratios += [getattr(p, k) / getattr(params, k) for k in PERTURBED]
+    assert 0.8 <= min(ratios) < 0.82 and 1.18 < max(ratios) <= 1.2
 
 
 # ---------------------------------------------------------------------------------- CLI

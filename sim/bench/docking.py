@@ -21,7 +21,7 @@ import numpy as np
 
 from sim.bench.common import pct, table, write_json
 
-N_FULL, N_QUICK = 100, 6
+N_FULL, N_QUICK = 100, 10
 
 
 def trial(seed: int, param_error: float = 0.2) -> dict:
@@ -42,20 +42,51 @@ def trial(seed: int, param_error: float = 0.2) -> dict:
                 "scenario": sc.description}
     s = res.summary()
     solves = [r["solve_time"] for _, r in res.controller.results]
+    cpu = [r.get("cpu_time", float("nan")) for _, r in res.controller.results]
     return {"seed": seed, "scenario": sc.description, "success": s["success"],
             "reasons": s["reasons"], "lat_ins": s["lateral_at_insertion_mm"],
             "head_ins": s["heading_at_insertion_deg"], "lat_end": s["lateral_error_mm"],
             "head_end": s["heading_error_deg"], "dock_time": s["docked_time_s"],
-            "sim_time": s["time_s"], "wall": s["wall_time_s"], "solves": solves,
+            "sim_time": s["time_s"], "wall": s["wall_time_s"], "solves": solves, "cpu": cpu,
+            "over_budget": sum(r["status"] == "over_budget" for _, r in res.controller.results),
+            "backoffs": s.get("backoffs", 0),
             "replans": s["replans"], "failed": s["replans_failed"],
-            "period_ms": s["replan_period_ms"], "events": s["events"][:6]}
+            "period_ms": s["replan_period_ms"], "cause": s.get("cause", ""),
+            "events": s["events"][:40]}
 
 
-def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
-    n = N_QUICK if quick else N_FULL
-    seeds = [seed * 1000 + i for i in range(n)]
+def trial_seeds(quick: bool = False, seed: int = 0, trials: int | None = None,
+                seeds: list[int] | None = None) -> list[int]:
+    """The trial seeds of a run: ``seeds`` as given, else ``seed * 1000 + i`` for the first
+    ``trials`` (default 100, quick 10) -- the quick run is the start of the full one."""
+    if seeds:
+        return [int(s) for s in seeds]
+    n = trials if trials is not None else (N_QUICK if quick else N_FULL)
+    return [seed * 1000 + i for i in range(int(n))]
+
+
+def trial_line(r: dict) -> str:
+    """One line per finished trial: seed, outcome, errors at insertion, times, and for a
+    failure its reasons and the controller's cause."""
+    head = f"seed {r['seed']}: {'docked' if r['success'] else 'FAILED'}"
+    if "lat_ins" not in r:
+        return f"{head} (crash: {r.get('error', '')})"
+    txt = (f"{head}, {r['lat_ins']:+.1f} mm / {r['head_ins']:+.2f} deg at insertion, "
+           f"{r['sim_time']:.1f} s sim in {r['wall']:.1f} s, re-plans {r['replans']} "
+           f"({r['failed']} failed, {r.get('over_budget', 0)} over budget, max "
+           f"{1e3 * max(r['solves'], default=0.0):.0f} ms), back-offs {r.get('backoffs', 0)}")
+    if not r["success"]:
+        txt += f" -- {'; '.join(r['reasons'])}; cause: {r.get('cause', '?')}"
+    return txt
+
+
+def main(quick: bool = False, seed: int = 0, out: str | None = None,
+         trials: int | None = None, seeds: list[int] | None = None) -> int:
+    seeds = trial_seeds(quick, seed, trials, seeds)
+    n = len(seeds)
     workers = max(1, min(os.cpu_count() or 1, n))
-    print(f"closed-loop docking: {n} random scenarios, {workers} worker(s)", flush=True)
+    print(f"closed-loop docking: {n} random scenarios (seeds {_seed_text(seeds)}), "
+          f"{workers} worker(s)", flush=True)
     t0 = time.perf_counter()
     rows = []
     partial = open(f"{out}.partial.jsonl", "w") if out else None
@@ -64,11 +95,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         for f in as_completed(futures):
             r = f.result()
             rows.append(r)
-            print(f"  [{len(rows):3d}/{n}] seed {r['seed']}: "
-                  f"{'docked' if r['success'] else 'FAILED'}"
-                  + (f", {r['lat_ins']:+.1f} mm / {r['head_ins']:+.2f} deg at insertion, "
-                     f"{r['sim_time']:.1f} s sim in {r['wall']:.1f} s" if 'lat_ins' in r else
-                     f" ({r.get('error', '')})"), flush=True)
+            print(f"  [{len(rows):3d}/{n}] {trial_line(r)}", flush=True)
             if partial is not None:
                 partial.write(json.dumps(r, default=float) + "\n")
                 partial.flush()
@@ -77,6 +104,12 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     rows.sort(key=lambda r: r["seed"])
     report(rows, n, time.perf_counter() - t0, workers, out)
     return 0
+
+
+def _seed_text(seeds: list[int]) -> str:
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}..{seeds[-1]}"
+    return ",".join(str(s) for s in seeds)
 
 
 def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None) -> None:
@@ -89,6 +122,9 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
     he = np.abs([r["head_end"] for r in rows if "head_end" in r])
     dock = [r["dock_time"] for r in ok if r["dock_time"] is not None]
     solves = np.array([s for r in rows for s in r.get("solves", [])]) * 1e3
+    cpu = np.array([s for r in rows for s in r.get("cpu", [])], dtype=float) * 1e3
+    cpu = cpu[np.isfinite(cpu)]
+    over = sum(r.get("over_budget", 0) for r in rows)
     period = rows[0].get("period_ms", 100.0) if rows else 100.0
     sim_t = sum(r.get("sim_time", 0.0) for r in rows)
     run_wall = sum(r.get("wall", 0.0) for r in rows)
@@ -103,15 +139,23 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
     table("Time", ["quantity", "median", "p95", "p99", "max"], [
         ["time to dock (s)", pct(dock, 50), pct(dock, 95), pct(dock, 99), pct(dock, 100)],
         ["re-plan wall time (ms)", pct(solves, 50), pct(solves, 95), pct(solves, 99),
-         pct(solves, 100)]],
+         pct(solves, 100)],
+        ["re-plan CPU time (ms)", pct(cpu, 50), pct(cpu, 95), pct(cpu, 99), pct(cpu, 100)]],
         note=f"re-plan period {period:.0f} ms (goal: p99 below it); "
-             f"{len(solves)} re-plans. Simulated {sim_t:.0f} s in {run_wall:.0f} s of "
+             f"{len(solves)} re-plans, {over} discarded over the solve budget "
+             f"(judged on CPU time: the wall time also counts waits for a shared core). "
+             f"Simulated {sim_t:.0f} s in {run_wall:.0f} s of "
              f"worker wall time: {sim_t / max(run_wall, 1e-9):.2f}x real time per core "
              f"({wall:.0f} s elapsed with {workers} workers)")
     if fails:
-        table("Failures", ["seed", "scenario", "why"],
+        table("Failures", ["seed", "scenario", "why", "cause"],
               [[r["seed"], r.get("scenario", ""),
-                "; ".join(r.get("reasons", [])) or r.get("error", "")] for r in fails[:20]])
+                "; ".join(r.get("reasons", [])) or r.get("error", ""), r.get("cause", "")]
+               for r in fails],
+              note="reproduce one: rlpf-dock bench docking --seeds "
+                   + ",".join(str(r["seed"]) for r in fails[:10])
+                   + "; or rlpf-dock simulate --scenario docking-random --seed S "
+                     "--param-error 0.2")
     write_json(out, {"trials": rows, "success_rate": rate, "elapsed_s": wall})
 
 

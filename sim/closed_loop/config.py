@@ -28,36 +28,60 @@ class ControllerConfig:
     knots: int = 30  # OCP collocation segments N
     replan_rate_hz: float = 10.0  # re-plans per second
     entry_speed: float = 0.3  # m/s at engagement and during the insertion
-    standoff: float = 0.6  # m, OCP end: fork tips this far before the face; then insertion
+    standoff: float = 0.8  # m, OCP end: fork tips this far before the face; then insertion
+    # (the line follower's distance to null a hand-over error before the face: with 0.6 m
+    # the heading error at insertion stayed above 0.5 deg; with 1.0 m the re-plans near the
+    # plan's end failed more often)
     solver: str = "snopt"
     warm_time_limit: float = 0.25  # s, solver time limit of a warm re-solve
     cold_time_limit: float = 2.0  # s, of a cold solve (first plan, retry after a failure)
     warm_optimality_tol: float = 1e-3  # SNOPT major optimality tolerance of warm re-solves
     warm_major_iterations: int = 60  # SNOPT major iterations limit of warm re-solves
+    solve_budget: float = 0.25  # s of wall time a re-plan may take while the truck moves (the
+    # warm re-solve plus its cold retry); a slower one is discarded as failed (its plan would
+    # start from a state the truck has left) and the last valid plan is kept. A cold plan from
+    # rest is used however long it took, the truck held still for that time
     # setpoint tracking between re-plans
     k_steer: float = 8.0  # 1/s, steer-angle feedback into the steer-rate command
     k_speed: float = 2.0  # 1/s, speed feedback into the drive force (times the mass)
+    # approach: feedback on the pose error to the plan's nearest point (gains per metre)
+    track_k_lat: float = 4.0  # 1/m^2, front-axle lateral error to the planned path
+    track_k_head: float = 4.0  # 1/m, heading error to the planned path
     # insertion phase: line following of the pocket axis (gains per metre travelled)
-    insert_k_lat: float = 10.0  # 1/m^2, lateral-error gain
-    insert_k_head: float = 6.0  # 1/m, heading-error gain
+    insert_k_lat: float = 25.0  # 1/m^2, lateral-error gain (double pole at 5 /m)
+    insert_k_head: float = 10.0  # 1/m, heading-error gain
     insert_decel: float = 0.4  # m/s^2, braking to the stop with the heels at the face
     heel_gap: float = 0.02  # m, final gap between the fork heels and the pallet face
     switch_time: float = 0.8  # s of plan left when the approach hands over to the insertion
-    switch_on_failure: float = 2.0  # s of plan left below which a failed re-plan hands over
+    switch_on_failure: float = 2.0  # s of plan left below which a failed warm re-solve gets
+    # no cold retry (the last plan is driven on to its end, where the hand-over is checked)
+    insert_max_lat: float = 0.05  # m, front axle off the pocket axis: too far to insert
+    insert_max_head_deg: float = 3.0  # deg   (stop and back off instead of the hand-over)
     plan_accuracy_pos: float = 0.03  # m, largest accepted end error estimate of a plan (the
     plan_accuracy_yaw_deg: float = 1.0  # deg    next re-plan corrects it; the OCP's own: 1 cm)
     # fallbacks
     stale_time: float = 1.0  # s without a filter update: the estimate is stale, slow down
-    stop_time: float = 4.0  # s without a filter update: stop
+    stop_time: float = 4.0  # s without a filter update: stop (with the tips within
+    stale_stop_gap: float = 1.5  # m of the face; farther away it drives on, slowed)
+    stale_resume_time: float = 2.0  # s stopped (far) before resuming on an old estimate
     slow_factor: float = 0.5  # plan time-scaling when degraded (no fresh estimate, failed solve)
-    max_failures: int = 5  # consecutive failed re-plans before stopping
+    max_failures: int = 5  # consecutive failed re-plans before stopping, if the last plan
+    plan_valid_pos: float = 0.05  # m  is no longer valid: its engagement pose this far from
+    plan_valid_yaw_deg: float = 2.0  # deg  the current estimate's, or the truck this far
+    plan_valid_track: float = 0.15  # m   off its path (else it drives on, slowed)
+    max_cold_failures: int = 2  # failed cold plans (no plan running) before backing off
     retry_interval: float = 1.0  # s between cold attempts while there is no valid plan
     enter_sd_lat: float = 0.015  # m, largest pallet lateral sd (1 sigma) to enter the pockets
     enter_sd_yaw_deg: float = 0.6  # deg, largest pallet yaw sd to enter
     enter_max_lat: float = 0.03  # m, fork centre line off the pocket axis at the face: abort
     enter_max_head_deg: float = 2.0  # deg, heading off the pocket axis at the face: abort
-    backoff_distance: float = 1.2  # m driven backwards when it is not safe to enter
+    backoff_distance: float = 1.2  # m driven backwards (at least) when it is not safe to enter
+    backoff_tip_distance: float = 2.0  # m, and until the fork tips are this far before the face
+    backoff_max: float = 3.5  # m, longest back-off (then stop and re-plan from there)
+    backoff_k_lat: float = 4.0  # 1/m^2, reversing along the pocket axis: lateral gain
+    backoff_k_head: float = 4.0  # 1/m, heading gain
     backoff_speed: float = 0.25  # m/s
+    max_backoffs: int = 3  # back-offs before the controller gives up (stops, aborts)
     timeout: float = 60.0  # s of simulated time before the run is aborted
 
     def validate(self) -> ControllerConfig:

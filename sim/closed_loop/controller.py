@@ -3,32 +3,47 @@
 A digital controller ticking at ``CONTROL_RATE_HZ``; every ``control_rate / replan_rate`` ticks
 it re-plans the docking OCP (through :class:`DockingPlanner`, warm-started) from the estimated
 state (odometry, frame O) and the filtered pallet pose X_OP. Between re-plans it holds the plan
-and tracks its steer-angle and speed setpoints:
+and tracks it:
 
-    v_delta_cmd = lam * v_delta_cmd_plan(tau) + k_steer (delta_plan(tau) - delta)
+    v_delta_cmd = lam * v_delta_cmd_plan(tau_n) + k_steer (delta_ref - delta)
+    delta_ref   = atan(tan delta_plan(tau_n) + L (track_k_lat e + track_k_head theta))
     fx          = lam^2 fx_plan(tau) + m k_speed (lam u_plan(tau) - u)
 
 with the plan clock tau advancing at rate lam (1 nominal; ``slow_factor`` when degraded: the
-same path, driven slower). Phases:
+same path, driven slower), tau_n the plan time of the path point nearest to the front axle
+and (e, theta) the front axle's lateral and heading errors to it. Phases:
 
 * ``approach`` -- OCP plans to the engagement pose (tips ``standoff`` before the face);
 * ``insert`` -- when less than ``switch_time`` of plan is left: follow the pocket axis of X_OP
   (rear-steer line follower on the front-axle point, gains per metre) at the entry speed and
   brake to a stop with the fork heels ``heel_gap`` before the face;
-* ``stop`` -- brake and hold (no fresh estimate for ``stop_time``, ``max_failures`` failed
-  solves in a row, or the pallet estimate too uncertain to enter: sd across the pocket axis >
-  ``enter_sd_lat`` or yaw sd > ``enter_sd_yaw_deg`` with the tips within 0.3 m of the face);
-  resumes when a fresh, certain estimate arrives, backs off after 1 s near the pallet; also
-  when the fork centre line is more than ``enter_max_lat`` / ``enter_max_head_deg`` off the
-  pocket axis with the tips within 0.2 m of the face (then it always backs off);
-* ``backoff`` -- reverse ``backoff_distance`` straight, then stop and re-plan;
+* ``stop`` -- brake and hold, then straighten the wheel at rest (no fresh estimate for
+  ``stop_time`` with the tips within ``stale_stop_gap`` of the face; ``max_failures`` failed
+  re-plans in a row once the last plan is no longer valid; the pallet estimate too uncertain
+  to enter: sd across the pocket axis > ``enter_sd_lat`` or yaw sd > ``enter_sd_yaw_deg``
+  with the tips within 0.3 m of the face); resumes at rest on a fresh, certain estimate (on
+  the prior while nothing has been seen, far from the pallet on an old estimate after
+  ``stale_resume_time``); backs off after 1 s near the pallet; also when the fork centre line
+  is more than ``enter_max_lat`` / ``enter_max_head_deg`` off the pocket axis with the tips
+  within 0.2 m of the face, or ``max_cold_failures`` cold plans from rest failed (then it
+  always backs off);
+* ``backoff`` -- reverse along the estimated pocket axis (straight while the tips are in the
+  pockets) for at least ``backoff_distance`` until the tips are ``backoff_tip_distance``
+  before the face and the engagement pose passes the OCP's reachability check
+  (``docking.guess.reachability``), at most ``backoff_max``; then stop and re-plan cold;
+  after ``max_backoffs`` back-offs it gives up (stops for good, says why);
 * ``done`` -- stopped with the forks in; brakes held.
 
-A failed warm re-solve far from the plan's end is followed by one cold solve; if that fails
-too, the last valid plan is kept (lam = slow_factor); near the plan's end (``switch_on_failure``)
-a failure hands over to the insertion. Output ports: ``command`` (2:
-v_delta_cmd rad/s, fx N), ``setpoints`` (5: delta_ref rad, v_delta_ref rad/s, u_ref m/s,
-plan id, phase code), ``status`` (abstract ControllerState, for drawing and summaries).
+Solve time: the planner's time limits are the solver's and it may overrun them. A re-plan
+while the truck moves (warm, plus one cold retry far from the plan's end) must come within
+``solve_budget`` s of wall time, or it is a failure (its plan would start from a state the
+truck has left); a cold plan from rest is used however long it took, the truck held still
+until the solve's wall time has passed in simulated time. After a failure the last valid plan
+is kept (lam = slow_factor) -- also near its end: the hand-over to the insertion waits for the
+plan's end (handing over earlier, on the final curve, left the line follower errors it could
+not null before the face). Output ports: ``command`` (2: v_delta_cmd rad/s, fx N), ``setpoints`` (5:
+delta_ref rad, v_delta_ref rad/s, u_ref m/s, plan id, phase code), ``status`` (abstract
+ControllerState, for drawing and summaries).
 """
 
 from __future__ import annotations
@@ -40,7 +55,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from docking.dynamics import DELTA, FX, NX, PSI, VDCMD, VDELTA, U, VehicleParams, X, Y
-from models.frames import Pose2
+from docking.guess import reachability
+from models.frames import Pose2, wrap_angle
 from models.vehicle import VehicleSpec
 from sim.closed_loop.config import ControllerConfig
 from sim.closed_loop.planner import DockingPlanner, PlannedTrajectory, PlanResult
@@ -70,14 +86,32 @@ class ControllerState:
     backoff_from: np.ndarray | None = None
     must_backoff: bool = False
     last_cold: float = -np.inf  # s, sim time of the last cold attempt without a plan
-    retries: int = 0
+    cold_failures: int = 0  # consecutive failed cold plans without a running plan
+    track_error: float = 0.0  # m, front axle to the running plan's path
+    retries: int = 0  # back-offs so far
+    gave_up: bool = False  # max_backoffs reached: stopped for good
     command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     setpoints: np.ndarray = field(default_factory=lambda: np.zeros(5))
     results: list = field(default_factory=list)  # (t, PlanResult summary)
     events: list = field(default_factory=list)  # (t, text)
 
     def tau(self, t: float) -> float:
-        return self.tau0 + self.lam * (t - self.t_set)
+        return self.tau0 + self.lam * max(t - self.t_set, 0.0)
+
+    def cause(self) -> str:
+        """Why the run is not docked (from the events): '' when done."""
+        if self.phase == "done":
+            return ""
+        trans = [e for _, e in self.events if "->" in e or e.startswith("giving up")]
+        fails = [e for _, e in self.events if e.startswith("re-plan failed")]
+        out = f"ended in {self.phase}"
+        if trans:
+            out += f"; last: {trans[-1]}"
+        if fails:
+            out += f"; {len(fails)} failed re-plans, last: {fails[-1][:160]}"
+        if self.retries:
+            out += f"; {self.retries} back-off(s)"
+        return out
 
 
 class DockingController(LeafSystem):
@@ -162,27 +196,35 @@ class DockingController(LeafSystem):
                                           f"{np.degrees(s.sd_yaw):.2f} deg)")
             return
         if s.phase in ("approach", "insert") and s.estimate_age > cfg.stop_time and \
-                s.estimate_age < np.inf:
+                s.estimate_age < np.inf and self.fork_tip_depth(s, z) > -cfg.stale_stop_gap:
             self._set_phase(s, "stop", t, f"no pallet estimate for {s.estimate_age:.1f} s")
             return
         if s.phase == "stop":
+            if s.gave_up:
+                return
             if s.must_backoff:
                 if abs(z[U]) < 0.05:
-                    s.backoff_from = z[[X, Y]].copy()
-                    self._set_phase(s, "backoff", t, "backing off to try again")
-            elif fresh and (self._certain(s) or not near) and abs(z[U]) < 0.05:
+                    self._start_backoff(s, z, t, "backing off to try again")
+            elif abs(z[U]) < 0.05 and abs(z[DELTA]) < 0.05 and (
+                    self._certain(s) or not near) and (
+                    fresh or s.estimate_age == np.inf
+                    or (t - s.phase_since > cfg.stale_resume_time
+                        and self.fork_tip_depth(s, z) < -cfg.stale_stop_gap)):
+                # at rest, wheel straight: resume on a fresh estimate, on the prior (nothing
+                # seen yet) or, far from the pallet, on an old one after a while (driving on
+                # finds the pallet again; the certainty check above stops before the face)
                 s.traj, s.failures = None, 0
                 self.planner.reset()
-                self._set_phase(s, "approach", t, "fresh certain estimate")
+                self._set_phase(s, "approach", t, "fresh certain estimate" if fresh else
+                                "resuming on the last estimate")
             elif near and t - s.phase_since > 1.0:
-                s.backoff_from = z[[X, Y]].copy()
-                self._set_phase(s, "backoff", t, "not safe to enter: backing off")
+                self._start_backoff(s, z, t, "not safe to enter: backing off")
             return
         if s.phase == "backoff":
-            if np.hypot(*(z[[X, Y]] - s.backoff_from)) >= cfg.backoff_distance:
+            done = self._backoff_done(s, z)
+            if done:
                 s.must_backoff = False
-                s.retries += 1
-                self._set_phase(s, "stop", t, "backed off")
+                self._set_phase(s, "stop", t, f"backed off ({done})")
             return
         if s.phase == "insert":
             lat, head = self.fork_offset(s, z)
@@ -194,39 +236,145 @@ class DockingController(LeafSystem):
                 s.must_backoff = True
             return
         # approach: re-plan
+        if s.traj is not None and t < s.t_set:
+            return  # a cold plan from rest: the truck waits the solve's wall time
         if s.traj is not None and s.traj.T - s.tau(t) < cfg.switch_time:
-            self._set_phase(s, "insert", t, "plan end reached: following the pocket axis")
+            self._hand_over(s, z, t, "plan end reached")
             return
+        X_OP = Pose2.from_array(s.X_OP)
         if s.traj is None:
             if t - s.last_cold < cfg.retry_interval:
                 return  # no plan yet: wait (braking) before the next cold attempt
             s.last_cold = t
-        res = self.planner.plan(self._start_state(s, z, t), Pose2.from_array(s.X_OP))
-        if not res.ok and s.traj is not None and s.traj.T - s.tau(t) > cfg.switch_on_failure:
-            # far from the end (the estimate moved, the warm start is poor): one cold solve
-            cold = self.planner.plan(z, Pose2.from_array(s.X_OP), warm=False)
-            cold.solve_time += res.solve_time
-            res = cold
+            at_rest = abs(z[U]) < 0.05
+            res = self.planner.plan(rest_state(z) if at_rest else z, X_OP, warm=False)
+            if not at_rest:
+                self._judge_budget(res)
+        else:
+            # the truck moves on the running plan while the solver works: the warm re-solve
+            # and its cold retry share solve_budget s of wall time, a later answer is stale
+            budget = cfg.solve_budget
+            res = self.planner.plan(self._start_state(s, z, t), X_OP,
+                                    time_limit=min(cfg.warm_time_limit, budget))
+            left = budget - res.compute_time
+            if not res.ok and s.traj.T - s.tau(t) > cfg.switch_on_failure and \
+                    left > 0.25 * budget:
+                # far from the end (the estimate moved, the warm start is poor): one cold
+                # solve in what is left of the budget
+                cold = self.planner.plan(z, X_OP, warm=False, time_limit=left)
+                cold.solve_time += res.solve_time
+                cold.cpu_time += res.cpu_time
+                res = cold
+            self._judge_budget(res)
         s.results.append((t, _summary(res)))
         degraded = not fresh
         if res.ok:
+            from_rest = s.traj is None
+            s.cold_failures = 0
             s.traj = PlannedTrajectory(res.plan, self.params)
             s.plan_id += 1
-            s.tau0, s.t_set, s.failures = 0.0, t, 0
+            # a cold plan from rest starts once the solver is done (the truck held still)
+            s.tau0, s.t_set, s.failures = 0.0, t + (res.compute_time if from_rest else 0.0), 0
             s.lam = cfg.slow_factor if degraded else 1.0
             return
         s.failures += 1
         s.events.append((t, f"re-plan failed ({res.status}): {res.reason[:120]}"))
-        if s.traj is not None and s.traj.T - s.tau(t) < cfg.switch_on_failure:
-            self._set_phase(s, "insert", t, "re-plan failed near the plan's end: following "
-                                            "the pocket axis")
+        if s.traj is None:
+            s.cold_failures += 1
+            if s.cold_failures >= cfg.max_cold_failures:
+                # no plan from here (too close, badly placed): back off along the pocket
+                # axis to a pose the OCP accepts, then try again
+                s.cold_failures = 0
+                s.must_backoff = True
+                self._set_phase(s, "stop", t, f"no valid plan from here "
+                                              f"({cfg.max_cold_failures} cold attempts)")
             return
-        if s.traj is None or s.failures >= cfg.max_failures:
-            self._set_phase(s, "stop", t, f"{s.failures} failed re-plans"
-                            if s.traj is not None else "no valid plan")
+        stale = self._plan_stale(s, z)
+        if s.failures >= cfg.max_failures and stale:
+            self._set_phase(s, "stop", t, f"{s.failures} failed re-plans and the last plan "
+                                          f"is no longer valid ({stale})")
             return
         s.tau0, s.t_set = s.tau(t), t  # keep the last valid plan, slower
         s.lam = cfg.slow_factor
+
+    def _axis_offset(self, s: ControllerState, z: np.ndarray) -> tuple[float, float]:
+        """(front axle across the estimated pocket axis m, heading to it rad)."""
+        X_PV = Pose2.from_array(s.X_OP).inverse() @ Pose2(z[X], z[Y], z[PSI])
+        return (float((X_PV @ np.array([self.params.wheelbase, 0.0]))[1]),
+                float(wrap_angle(X_PV.yaw)))
+
+    def _alignable(self, s: ControllerState, z: np.ndarray) -> bool:
+        e, th = self._axis_offset(s, z)
+        return abs(e) <= self.cfg.insert_max_lat and \
+            abs(th) <= np.radians(self.cfg.insert_max_head_deg)
+
+    def _hand_over(self, s: ControllerState, z: np.ndarray, t: float, why: str) -> None:
+        """Approach -> insert, if the line follower can align the forks from here: the front
+        axle within ``insert_max_lat`` and the heading within ``insert_max_head_deg`` of the
+        pocket axis; else stop and back off along the axis (then re-plan)."""
+        if not self._alignable(s, z):
+            e, th = self._axis_offset(s, z)
+            s.must_backoff = True
+            self._set_phase(s, "stop", t, f"{why}, but {e * 1e3:.0f} mm / "
+                                          f"{np.degrees(th):.1f} deg off the pocket axis: "
+                                          f"too far to insert, backing off")
+            return
+        self._set_phase(s, "insert", t, f"{why}: following the pocket axis")
+
+    def _plan_stale(self, s: ControllerState, z: np.ndarray) -> str:
+        """Why the running plan may no longer be driven ('' while it may): its engagement
+        pose is more than ``plan_valid_pos`` / ``plan_valid_yaw_deg`` from the one of the
+        current pallet estimate, or the truck is more than ``plan_valid_track`` off its
+        path."""
+        cfg = self.cfg
+        goal = s.traj.plan.target
+        now = self.planner.engagement(Pose2.from_array(s.X_OP))
+        dpos = float(np.hypot(goal.x - now.x, goal.y - now.y))
+        dyaw = abs(float(wrap_angle(goal.yaw - now.yaw)))
+        if dpos > cfg.plan_valid_pos or dyaw > np.radians(cfg.plan_valid_yaw_deg):
+            return (f"the pallet estimate moved {dpos * 1e3:.0f} mm / {np.degrees(dyaw):.1f} "
+                    f"deg since it was planned")
+        if s.track_error > cfg.plan_valid_track:
+            return f"the truck is {s.track_error * 1e3:.0f} mm off its path"
+        return ""
+
+    def _judge_budget(self, res: PlanResult) -> None:
+        """A re-plan slower than ``solve_budget`` (while moving) is a failure: its plan
+        starts from where the truck was when the solve began."""
+        if res.ok and res.compute_time > self.cfg.solve_budget:
+            res.ok, res.status = False, "over_budget"
+            res.reason = (f"the solve took {res.compute_time * 1e3:.0f} ms (CPU; wall "
+                          f"{res.solve_time * 1e3:.0f} ms), more than the "
+                          f"{self.cfg.solve_budget * 1e3:.0f} ms budget: plan discarded")
+            res.plan = None
+
+    def _start_backoff(self, s: ControllerState, z: np.ndarray, t: float, why: str) -> None:
+        if s.retries >= self.cfg.max_backoffs:
+            s.gave_up = True
+            s.events.append((t, f"giving up after {s.retries} back-offs: stopped"))
+            return
+        s.retries += 1
+        s.backoff_from = z[[X, Y]].copy()
+        self._set_phase(s, "backoff", t, why)
+
+    def _backoff_done(self, s: ControllerState, z: np.ndarray) -> str:
+        """Why the back-off may end ('' while it must go on): driven at least
+        ``backoff_distance`` with the tips ``backoff_tip_distance`` before the face and the
+        engagement pose reachable forwards within the steer limit (docking.guess), or
+        ``backoff_max`` driven."""
+        cfg = self.cfg
+        driven = float(np.hypot(*(z[[X, Y]] - s.backoff_from)))
+        if driven >= cfg.backoff_max:
+            return f"{driven:.1f} m, the longest back-off"
+        if driven < cfg.backoff_distance:
+            return ""
+        gap = -self.fork_tip_depth(s, z)
+        if gap < cfg.backoff_tip_distance:
+            return ""
+        code, _ = reachability(z, self.planner.engagement(Pose2.from_array(s.X_OP)), self.spec)
+        if code is not None:
+            return ""
+        return f"{driven:.1f} m, tips {gap:.1f} m before the face, engagement reachable"
 
     def _start_state(self, s: ControllerState, z: np.ndarray, t: float) -> np.ndarray:
         """The OCP's start: the measured x, y, psi, u, delta (odometry, steer encoder) and,
@@ -243,14 +391,16 @@ class DockingController(LeafSystem):
     def _control(self, s: ControllerState, z: np.ndarray, t: float):
         sp, cfg, m = self.spec, self.cfg, self.params.m
         delta, u = z[DELTA], z[U]
-        if s.phase == "approach" and s.traj is not None:
-            zr, wr = s.traj.reference(s.tau(t))
+        if s.phase == "approach" and s.traj is not None and t >= s.t_set:
+            tau = s.tau(t)
+            zr, wr = s.traj.reference(tau)
             lam = s.lam
-            vd_ref = lam * wr[VDCMD]
-            vd = vd_ref + cfg.k_steer * (zr[DELTA] - delta)
             u_ref = lam * zr[U]
             fx = lam * lam * wr[FX] + m * cfg.k_speed * (u_ref - u)
-            delta_ref = zr[DELTA]
+            # steering from the nearest point of the path (the truck may lag or lead the plan
+            # clock), with feedback on the front-axle lateral and heading errors to it
+            delta_ref, vd_ref = self._path_steer(s, z, tau)
+            vd = vd_ref + cfg.k_steer * (delta_ref - delta)
         elif s.phase == "insert":
             delta_ref, u_ref, d = self._line_follow(s, z)
             vd = cfg.k_steer * (delta_ref - delta)
@@ -261,18 +411,59 @@ class DockingController(LeafSystem):
             if d <= 0.003 and abs(u) < 0.02:
                 self._set_phase(s, "done", t, f"stopped, heels {d * 1e3:.0f} mm from target")
         elif s.phase == "backoff":
-            delta_ref, u_ref = 0.0, -cfg.backoff_speed
-            vd = vd_ref = cfg.k_steer * (0.0 - delta)
+            delta_ref, u_ref = self._reverse_follow(s, z), -cfg.backoff_speed
+            vd = vd_ref = cfg.k_steer * (delta_ref - delta)
             fx = m * cfg.k_speed * (u_ref - u)
-        else:  # stop, done, approach without a plan: brake, hold the steering
+        elif s.phase == "done":  # brakes and steering held
             delta_ref, u_ref = delta, 0.0
             vd = vd_ref = -z[VDELTA]
+            fx = m * cfg.k_speed * 2.0 * (0.0 - u)
+        else:  # stop, approach without a plan: brake, hold the steering while rolling;
+            # at rest straighten the wheel (the cold plans start from it straight)
+            u_ref = 0.0
+            delta_ref = delta if abs(u) > 0.05 else 0.0
+            vd = vd_ref = -z[VDELTA] if abs(u) > 0.05 else cfg.k_steer * (0.0 - delta)
             fx = m * cfg.k_speed * 2.0 * (0.0 - u)
         vd = float(np.clip(vd, -sp.steer_rate_max, sp.steer_rate_max))
         fx = float(np.clip(fx, -sp.brake_force_max, sp.traction_force_max))
         setp = np.array([delta_ref, vd_ref, u_ref, float(s.plan_id),
                          float(PHASES.index(s.phase))])
         return np.array([vd, fx]), setp
+
+    def _path_steer(self, s: ControllerState, z: np.ndarray, tau: float) -> tuple[float, float]:
+        """(delta_ref rad, v_delta feedforward rad/s) of the approach: the plan's steer at the
+        path point nearest to the truck's front axle plus tan-space feedback
+        L (k_lat e + k_head theta) on the errors to that point (per metre, as the insertion's
+        line follower), at most 0.3 rad."""
+        cfg, L = self.cfg, self.params.wheelbase
+        c, sn = np.cos(z[PSI]), np.sin(z[PSI])
+        p_front = np.array([z[X] + L * c, z[Y] + L * sn])
+        tau_n = s.traj.nearest_tau(p_front, tau)
+        zn, wn = s.traj.reference(tau_n)
+        cn, snn = np.cos(zn[PSI]), np.sin(zn[PSI])
+        d = p_front - np.array([zn[X] + L * cn, zn[Y] + L * snn])
+        e = float(-snn * d[0] + cn * d[1])
+        th = float(wrap_angle(z[PSI] - zn[PSI]))
+        s.track_error = float(np.hypot(*d))
+        fb = float(np.arctan(np.tan(zn[DELTA]) + L * (cfg.track_k_lat * e
+                                                      + cfg.track_k_head * th)) - zn[DELTA])
+        delta_ref = float(np.clip(zn[DELTA] + np.clip(fb, -0.3, 0.3),
+                                  -self.spec.delta_max, self.spec.delta_max))
+        return delta_ref, s.lam * float(wn[VDCMD])
+
+    def _reverse_follow(self, s: ControllerState, z: np.ndarray) -> float:
+        """delta_ref (rad) of the back-off: reversing along the estimated pocket axis (the
+        steered rear wheel leads: tan delta = L (k_lat e - k_head theta) on the front-axle
+        point makes e'' + k_head e' + k_lat e = 0 per metre reversed); straight while the
+        fork tips are still in (or at) the pockets."""
+        cfg, L = self.cfg, self.params.wheelbase
+        if self.fork_tip_depth(s, z) > -0.05:
+            return 0.0
+        X_PV = Pose2.from_array(s.X_OP).inverse() @ Pose2(z[X], z[Y], z[PSI])
+        e = float((X_PV @ np.array([L, 0.0]))[1])
+        th = float(wrap_angle(X_PV.yaw))
+        return float(np.clip(np.arctan(L * (cfg.backoff_k_lat * e - cfg.backoff_k_head * th)),
+                             -0.5, 0.5))
 
     def _line_follow(self, s: ControllerState, z: np.ndarray) -> tuple[float, float, float]:
         """(delta_ref rad, u_ref m/s, heel distance to go m) of the insertion phase."""
@@ -289,8 +480,19 @@ class DockingController(LeafSystem):
         return delta_ref, u_ref, d
 
 
+def rest_state(z: np.ndarray) -> np.ndarray:
+    """The OCP start of a truck at rest: the measured x, y, psi and steer angle, every rate,
+    slip and tire force zero. (The odometry estimate carries the gyro's bias and noise in r,
+    and v and the tire forces derived from it: at u = 0 that state is inconsistent with the
+    vehicle model, and the OCP from it is infeasible.)"""
+    out = np.zeros(NX)
+    out[[X, Y, PSI, DELTA]] = z[[X, Y, PSI, DELTA]]
+    return out
+
+
 def _summary(res: PlanResult) -> dict:
-    return {"ok": res.ok, "status": res.status, "solve_time": res.solve_time, "warm": res.warm,
+    return {"ok": res.ok, "status": res.status, "solve_time": res.solve_time,
+            "cpu_time": res.compute_time, "warm": res.warm,
             "T": float(res.plan.T) if res.plan is not None else float("nan"),
             "method": res.plan.solver if res.plan is not None else "",
             "iterations": res.plan.iterations if res.plan is not None else None,

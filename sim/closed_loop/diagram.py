@@ -213,6 +213,8 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
         "pallet_sd_lateral_mm": 1e3 * st.sd_lat, "final_phase": st.phase,
         "final_speed_mps": float(abs(states[-1][U])),
         "events": [f"{tt:.2f}s {e}" for tt, e in st.events],
+        "cause": st.cause() if not outcome.success else "",
+        "backoffs": st.retries,
     }
     return ClosedLoopResult(outcome, t, states, logs["estimate"].data().T,
                             logs["setpoints"].data().T, logs["command"].data().T, float(t_now),

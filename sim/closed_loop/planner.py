@@ -32,6 +32,14 @@ class PlanResult:
     solve_time: float  # s, wall time of the call
     plan: DockingPlan | None = None
     warm: bool = False
+    cpu_time: float = float("nan")  # s, CPU time of this process during the call (on a
+    # machine shared with other jobs the wall time also counts the waits for a core)
+
+    @property
+    def compute_time(self) -> float:
+        """The solve's duration on a dedicated computer: its CPU time (the wall time when
+        that is unknown or smaller)."""
+        return self.solve_time if not self.cpu_time < self.solve_time else self.cpu_time
 
 
 class PlannedTrajectory:
@@ -42,10 +50,25 @@ class PlannedTrajectory:
         self.T = float(plan.T)
         self._z = plan.state_trajectory(params)
         self._w = plan.input_trajectory()
+        # the front-axle path (the point without lateral slip), sampled for nearest-point
+        # look-ups of the path-tracking feedback
+        self._taus = np.linspace(0.0, self.T, max(2, int(np.ceil(self.T / 0.02)) + 1))
+        zs = np.stack([self._z.value(t).ravel()[:3] for t in self._taus])
+        L = params.wheelbase
+        self._front = zs[:, :2] + L * np.stack([np.cos(zs[:, 2]), np.sin(zs[:, 2])], axis=1)
 
     def reference(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
         tau = float(np.clip(tau, 0.0, self.T))
         return self._z.value(tau).ravel(), self._w.value(tau).ravel()
+
+    def nearest_tau(self, p_front: np.ndarray, tau: float, window: float = 1.0) -> float:
+        """The plan time (s) within ``window`` s of ``tau`` whose front-axle point is nearest
+        to ``p_front`` (2, in O)."""
+        k = np.flatnonzero(np.abs(self._taus - tau) <= window)
+        if k.size == 0:
+            return float(np.clip(tau, 0.0, self.T))
+        d = np.sum((self._front[k] - np.asarray(p_front)[None, :2]) ** 2, axis=1)
+        return float(self._taus[k[int(np.argmin(d))]])
 
     def path_xy(self, n: int = 60) -> np.ndarray:
         """Rear-wheel path (n, 2) in the plan's frame O."""
@@ -66,20 +89,23 @@ class DockingPlanner:
 
         self._cold_options = dict(self.ocp.solver_options)
 
-    def _limit(self, warm: bool) -> None:
+    def _limit(self, warm: bool, time_limit: float | None = None) -> None:
         """Solver options of a warm re-solve (looser optimality, few iterations: the next
-        re-plan refines it) or of a cold solve (the OCP's defaults), with a time limit."""
+        re-plan refines it) or of a cold solve (the OCP's defaults), with a time limit
+        (``time_limit`` s, else the config's warm or cold limit)."""
         opts = self.ocp.solver_options
         opts.clear()
         opts.update(self._cold_options)
         cfg = self.cfg
+        limit = float(time_limit if time_limit is not None
+                      else cfg.warm_time_limit if warm else cfg.cold_time_limit)
         if self.cfg.solver == "snopt":
-            opts["Time limit"] = float(cfg.warm_time_limit if warm else cfg.cold_time_limit)
+            opts["Time limit"] = limit
             if warm:
                 opts["Major optimality tolerance"] = float(cfg.warm_optimality_tol)
                 opts["Major iterations limit"] = int(cfg.warm_major_iterations)
         else:
-            opts["max_cpu_time"] = float(cfg.warm_time_limit if warm else cfg.cold_time_limit)
+            opts["max_cpu_time"] = limit
 
     @staticmethod
     def weights(cfg: ControllerConfig) -> OcpWeights:
@@ -93,19 +119,22 @@ class DockingPlanner:
         """X_OV at the OCP's end: fork tips ``standoff`` before the face, on the pocket axis."""
         return engagement_pose(X_OP, self.spec, self.cfg.standoff)
 
-    def plan(self, z0: np.ndarray, X_OP: Pose2, warm: bool = True) -> PlanResult:
+    def plan(self, z0: np.ndarray, X_OP: Pose2, warm: bool = True,
+             time_limit: float | None = None) -> PlanResult:
         """Solve from the estimated state z0 (11, in O) to the pallet X_OP.
 
         A warm re-solve (from the last successful plan) gets a solver time limit of
         ``warm_time_limit`` s; the first plan, and the first after :meth:`reset`, is cold
-        (kinematic initial guess) within ``cold_time_limit`` s."""
+        (kinematic initial guess) within ``cold_time_limit`` s; ``time_limit`` overrides
+        either. The limits are the solver's own and it may overrun them: the caller judges
+        ``solve_time``."""
         z = np.array(z0, dtype=float).ravel()[:NX]
         z[U] = float(np.clip(z[U], 0.0, self.spec.docking_speed_max))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         attempts = [bool(warm and self.has_plan)]
         res = None
         for use_warm in attempts:
-            self._limit(use_warm)
+            self._limit(use_warm, time_limit)
             if not use_warm:
                 self.ocp.reset_warm_start()
             try:
@@ -119,6 +148,7 @@ class DockingPlanner:
                 self.has_plan = True
                 break
         res.solve_time = time.perf_counter() - t0
+        res.cpu_time = time.process_time() - c0
         return res
 
     def reset(self) -> None:
