@@ -215,7 +215,7 @@ class InteriorPointSolver:
         return out
 
     def _solve(self, x0, warm, time_limit, max_iter) -> IpmOutcome:
-        t_start = time.perf_counter()
+        t_start = time.process_time()  # the time limit is on CPU time, like SNOPT's
         n, nv, m = self.n, self.nv, self.m
         max_iter = self.max_iter if max_iter is None else max_iter
         Q, c, lb, ub = self._problem()
@@ -307,7 +307,7 @@ class InteriorPointSolver:
         short = 0
         it = 0
         for it in range(max_iter + 1):
-            if time_limit is not None and time.perf_counter() - t_start > time_limit:
+            if time_limit is not None and time.process_time() - t_start > time_limit:
                 return IpmOutcome(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
                                   f"time limit of {time_limit:.3f} s reached")
             vf = v[free]
@@ -441,7 +441,7 @@ class InteriorPointSolver:
                       f"rd {float(np.max(np.abs(rd))):.2e} comp {comp:.1e} a_max {a_max:.2e} "
                       f"alpha {alpha:.2e} az {az:.2e} shift {shift:.0e} ls {ls} "
                       f"|dx| {np.max(np.abs(dx)):.2e} @ {free[np.argmax(np.abs(dx))]} "
-                      f"t {1e3 * (time.perf_counter() - t_start):.0f}")
+                      f"t {1e3 * (time.process_time() - t_start):.0f}")
             v = vt
             y = y + alpha * dy
             zl = zl + az * dzl

@@ -226,7 +226,7 @@ class DockingOcp:
         self._ipm = None  # the exact-Hessian interior-point solver, built on first use
         self.python_time = 0.0
         self.n_evals = 0
-        self.ipm_time_limit: float | None = None  # s, wall-clock budget of the interior point
+        self.ipm_time_limit: float | None = None  # s, CPU-time budget of the interior point
         self.nlp_fallback = True  # fall back to the NLP solver when the interior point fails
 
     # --- construction ---------------------------------------------------------------------------

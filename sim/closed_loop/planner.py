@@ -99,6 +99,11 @@ class DockingPlanner:
         cfg = self.cfg
         limit = float(time_limit if time_limit is not None
                       else cfg.warm_time_limit if warm else cfg.cold_time_limit)
+        # the interior point solves first (docking/ipm.py); a warm re-solve that fails is not
+        # handed to SNOPT (that would blow the re-plan budget: the controller keeps the last
+        # valid plan, or tries one cold solve), a cold solve falls back to SNOPT/IPOPT
+        self.ocp.ipm_time_limit = limit
+        self.ocp.nlp_fallback = not warm
         if self.cfg.solver == "snopt":
             opts["Time limit"] = limit
             if warm:
