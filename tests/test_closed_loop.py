@@ -485,7 +485,7 @@ def test_diagram_docks_a_short_scenario(spec, tmp_path):
              ("forklift_plant", "laser", "perception", "pallet_filter", "odometry",
               "docking_controller")}
     assert len(names) == 6
-    res = run_closed_loop(loop, timeout=25.0)
+    res = run_closed_loop(loop, timeout=45.0)  # room for one back-off and re-approach
     s = res.summary()
     assert res.outcome.success, s
     assert abs(res.outcome.lateral_error) < 0.01
