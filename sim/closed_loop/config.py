@@ -33,11 +33,11 @@ class ControllerConfig:
     # the heading error at insertion stayed above 0.5 deg; with 1.0 m the re-plans near the
     # plan's end failed more often)
     solver: str = "snopt"
-    warm_time_limit: float = 0.1  # s (CPU), solver time limit of a warm re-solve
+    warm_time_limit: float = 0.25  # s (CPU), solver time limit of a warm re-solve
     cold_time_limit: float = 2.0  # s, of a cold solve (first plan, retry after a failure)
     warm_optimality_tol: float = 1e-3  # SNOPT major optimality tolerance of warm re-solves
     warm_major_iterations: int = 60  # SNOPT major iterations limit of warm re-solves
-    solve_budget: float = 0.1  # s (CPU) a re-plan may take while the truck moves (the
+    solve_budget: float = 0.25  # s (CPU) a re-plan may take while the truck moves (the
     # warm re-solve plus its cold retry); a slower one is discarded as failed (its plan would
     # start from a state the truck has left) and the last valid plan is kept. A cold plan from
     # rest is used however long it took, the truck held still for that time
