@@ -276,8 +276,11 @@ class InteriorPointSolver:
             return float(0.5 * x @ (Q @ x) + c @ x)
 
         def barrier(vf_: np.ndarray) -> float:
-            return float(-np.sum(np.log(vf_[hasl] - lbf[hasl]))
-                         - np.sum(np.log(ubf[hasu] - vf_[hasu])))
+            """-sum log(slack): +inf on a bound (such a trial point is rejected)."""
+            with np.errstate(divide="ignore", invalid="ignore"):
+                val = float(-np.sum(np.log(vf_[hasl] - lbf[hasl]))
+                            - np.sum(np.log(ubf[hasu] - vf_[hasu])))
+            return val if np.isfinite(val) else np.inf
 
         def interior(vf_: np.ndarray, sl_: np.ndarray, su_: np.ndarray, tau_: float) -> bool:
             return bool(np.all(vf_[hasl] - lbf[hasl] >= (1.0 - tau_) * sl_[hasl])
