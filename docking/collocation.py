@@ -1,8 +1,8 @@
 """Hermite-Simpson collocation defects of the docking OCP with their first and second derivatives.
 
 One implementation of the transcription, used by the Drake program (dense Jacobian chunks for
-SNOPT/IPOPT, :mod:`docking.ocp`) and by the exact-Hessian SQP (sparse blocks,
-:mod:`docking.sqp`). All quantities here are physical (SI); the callers scale.
+SNOPT/IPOPT, :mod:`docking.ocp`) and by the exact-Hessian interior point (sparse blocks,
+:mod:`docking.ipm`). All quantities here are physical (SI); the callers scale.
 
 Per segment k (zeta step h = 1/N, b = T h / 6, a = T h / 8), with the collocation state z (12:
 the 11 vehicle states and the travelled distance s), input w (2) and f = dz/dt:
@@ -118,17 +118,13 @@ class HermiteSimpson:
         returned dict also keeps the intermediates the Lagrangian Hessian needs."""
         h, p = self.h, self.params
         a, b = T * h / 8.0, T * h / 6.0
-        if not jac:
-            f = f_values(z, w, p)
-            zc = 0.5 * (z[:-1] + z[1:]) + a * (f[:-1] - f[1:])
-            wc = 0.5 * (w[:-1] + w[1:])
-            fc = f_values(zc, wc, p)
-            return {"d": z[1:] - z[:-1] - b * (f[:-1] + 4.0 * fc + f[1:])}
-        f, A = f_and_jac(z, w, p)
+        f, A = f_and_jac(z, w, p) if jac else (f_values(z, w, p), None)
         zc = 0.5 * (z[:-1] + z[1:]) + a * (f[:-1] - f[1:])
         wc = 0.5 * (w[:-1] + w[1:])
-        fc, Ac = f_and_jac(zc, wc, p)
+        fc, Ac = f_and_jac(zc, wc, p) if jac else (f_values(zc, wc, p), None)
         d = z[1:] - z[:-1] - b * (f[:-1] + 4.0 * fc + f[1:])
+        if not jac:
+            return {"d": d}
         out = {"d": d, "f": f, "A": A, "fc": fc, "Ac": Ac, "T": T,
                "y": np.concatenate([z[:, :NX], w], axis=1),
                "yc": np.concatenate([zc[:, :NX], wc], axis=1)}

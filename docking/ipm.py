@@ -96,13 +96,10 @@ class InteriorPointSolver:
         self.warm: _Warm | None = None
         self._pattern: tuple | None = None
         self._bindings: tuple | None = None
-        self.last_eval_time = self.last_linalg_time = float("nan")
-        self.curvature_fixes = 0
-        self.debug = False
         self.warm_mu = 1e-7  # initial barrier parameter of a warm start
         self.warm_push = 1e-5  # relative push of a warm start into the bounds
         self.semi_warm_mu = 1e-6  # initial barrier parameter of a warm start without multipliers
-        self.curv_kappa = 1e-10  # curvature test: dx'W dx >= kappa |dx|^2
+        self.curv_kappa = 1e-10  # curvature test: d_t'W d_t >= kappa |d_t|^2
 
     # --- problem data ---------------------------------------------------------------------------
     def _problem(self):
@@ -209,12 +206,8 @@ class InteriorPointSolver:
               max_iter: int | None = None) -> IpmOutcome:
         """Solve from x0 (scaled decision vector); ``warm`` starts with a small barrier
         parameter and the multipliers of the last converged solve (least-squares ones when
-        there are none). Never raises for a numerical failure: see ``reason``."""
-        out = self._solve(x0, warm, time_limit, max_iter)
-        self.last_eval_time, self.last_linalg_time = out.eval_time, out.linalg_time
-        return out
-
-    def _solve(self, x0, warm, time_limit, max_iter) -> IpmOutcome:
+        there are none). ``time_limit`` is CPU time (s). Never raises for a numerical
+        failure: see ``reason``."""
         t_start = time.process_time()  # the time limit is on CPU time, like SNOPT's
         n, nv, m = self.n, self.nv, self.m
         max_iter = self.max_iter if max_iter is None else max_iter
@@ -243,14 +236,12 @@ class InteriorPointSolver:
         z0, _, _ = self._split(x0)
         v[n:] = z0[1:, U] * z0[1:, R]
         v = np.where(fixed, lb, v)
-        push = self.warm_push
         # warm: the last solution's multipliers and a small barrier parameter; semi-warm (a
         # warm start without stored multipliers, e.g. after an NLP solve): a small barrier
         # parameter, bound multipliers mu / slack and least-squares constraint multipliers;
         # cold: IPOPT's defaults (mu = 0.1, z = 1, least-squares y)
         semi = warm and not use_warm
-        if not (use_warm or semi):
-            push = 1e-2
+        push = self.warm_push if warm else 1e-2
         vf = v[free]
         width = np.where(hasl & hasu, ubf - lbf, np.inf)
         pl = np.minimum(push * np.maximum(1.0, np.abs(lbf)), 0.49 * width)
@@ -370,7 +361,6 @@ class InteriorPointSolver:
                     break
                 # IPOPT's rule: start from a third of the last shift that worked, then x8
                 shift = max(1e-4, last_shift / 3.0) if shift == 0.0 else 8.0 * shift
-                self.curvature_fixes += 1
                 if shift > 1e8:
                     return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
                                       "the KKT matrix could not be convexified")
@@ -439,12 +429,6 @@ class InteriorPointSolver:
             if short >= 5:  # stalled: IPOPT would enter its restoration phase, we give up
                 return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
                                   "stalled (5 steps shorter than 1e-3 in a row)")
-            if self.debug:
-                print(f"  it {it:2d} mu {mu:.1e} err {err0:.2e} viol {viol:.2e} "
-                      f"rd {float(np.max(np.abs(rd))):.2e} comp {comp:.1e} a_max {a_max:.2e} "
-                      f"alpha {alpha:.2e} az {az:.2e} shift {shift:.0e} ls {ls} "
-                      f"|dx| {np.max(np.abs(dx)):.2e} @ {free[np.argmax(np.abs(dx))]} "
-                      f"t {1e3 * (time.process_time() - t_start):.0f}")
             v = vt
             y = y + alpha * dy
             zl = zl + az * dzl

@@ -153,7 +153,7 @@ class DockingPlan:
     target: Pose2
     solver: str  # method: "ipm", "snopt", "ipopt" or "ipm+snopt" / "ipm+ipopt" (fallback)
     solve_time: float  # s, wall time of the solver call
-    python_time: float  # s, spent in the Python constraint callbacks during the solve
+    python_time: float  # s, in the numpy defect/derivative evaluation during the solve
     iterations: int | None = None  # major iterations when the solver reports them
     solver_info: int | None = None
     max_violation: float = 0.0
@@ -162,6 +162,8 @@ class DockingPlan:
     settings: dict = field(default_factory=dict)
     cpu_time: float = float("nan")  # s, CPU time of the solver call (this process): what the
     #   solve takes on a dedicated core when the machine is shared
+    linalg_time: float = float("nan")  # s, the interior point's KKT assembly and LU (nan for
+    #   a plan of the NLP solver)
 
     @property
     def success(self) -> bool:
@@ -553,6 +555,7 @@ class DockingOcp:
                                  f"converged (interior point, {out.iterations} iterations)",
                                  "ipm", ipm_time, ipm_py, None)
                 plan.iterations, plan.cpu_time = out.iterations, ipm_cpu
+                plan.linalg_time = out.linalg_time
                 if plan.success:
                     self._last = plan
                     return plan
@@ -567,7 +570,7 @@ class DockingOcp:
                     plan = make_plan(out.x, status,
                                      f"interior point did not converge: {out.reason}", "ipm",
                                      ipm_time, ipm_py, None)
-                    plan.cpu_time = ipm_cpu
+                    plan.cpu_time, plan.linalg_time = ipm_cpu, out.linalg_time
                     return plan
         self.python_time = 0.0
         self.n_evals = 0
@@ -582,7 +585,7 @@ class DockingOcp:
         plan.cpu_time = cpu_time
         if plan.success:
             self._last = plan
-            self._ipm_reset_multipliers()  # they belong to an older solution
+            self.forget_multipliers()  # they belong to an older solution
         return plan
 
     def _classify(self, result) -> tuple[PlanStatus, str, int | None, int | None]:
@@ -699,7 +702,7 @@ class DockingOcp:
         zg[:, [X, Y, PSI]] += blend * (np.array(end[:3]) - old_end)
         return zg, wg, T_new
 
-    def _ipm_reset_multipliers(self) -> None:
+    def forget_multipliers(self) -> None:
         """Forget the interior point's multipliers (its next warm start estimates them)."""
         if self._ipm is not None:
             self._ipm.warm = None

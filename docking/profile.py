@@ -71,12 +71,7 @@ def write_profile(plan: DockingPlan, spec: VehicleSpec, params: VehicleParams,
     meta_path = sidecar_path(csv_path)
     check_writable([csv_path, meta_path], force)
     cols = sample_plan(plan, params, dt)
-    with csv_path.open("w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow([f"{n}[{u}]" for n, u in COLUMNS])
-        data = np.stack([cols[n] for n, _ in COLUMNS], axis=1)
-        for row in data:
-            wr.writerow([repr(float(v)) for v in row])
+    write_columns_csv(csv_path, COLUMNS, cols)
     meta = {
         "format": "rlpf-dock steer profile", "version": FORMAT_VERSION,
         "csv": csv_path.name, "dt": dt, "rows": len(cols["t"]),
@@ -88,12 +83,30 @@ def write_profile(plan: DockingPlan, spec: VehicleSpec, params: VehicleParams,
             "t": plan.t.tolist(), "delta": plan.z[:, DELTA].tolist(),
             "v_delta_cmd": plan.w[:, VDCMD].tolist(), "u": plan.z[:, U].tolist(),
             "fx": plan.w[:, FX].tolist()},
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+    write_sidecar(meta_path, meta, extra)
+    return csv_path, meta_path
+
+
+def write_columns_csv(csv_path: Path, columns, cols: dict) -> None:
+    """CSV with a ``name[unit]`` header for ``columns`` ((name, unit) pairs) and one row per
+    sample of the arrays in ``cols``, written at full precision."""
+    with csv_path.open("w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow([f"{n}[{u}]" for n, u in columns])
+        data = np.stack([cols[n] for n, _ in columns], axis=1)
+        for row in data:
+            wr.writerow([repr(float(v)) for v in row])
+
+
+def write_sidecar(meta_path: Path, meta: dict, extra: dict | None = None,
+                  default=None) -> None:
+    """The JSON sidecar: ``meta`` plus the creation time (UTC) and ``extra``; numpy values
+    through ``default`` (:func:`json_default` when None)."""
+    meta = {**meta, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if extra:
         meta.update(extra)
-    meta_path.write_text(json.dumps(meta, indent=2, default=json_default))
-    return csv_path, meta_path
+    meta_path.write_text(json.dumps(meta, indent=2, default=default or json_default))
 
 
 def json_default(o):

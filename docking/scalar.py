@@ -111,28 +111,16 @@ class Jet:
         return Jet(np.asarray(values, dtype=float), np.zeros((len(values), k)))
 
 
-class _JetOps:
-    sin = staticmethod(Jet.sin)
-    cos = staticmethod(Jet.cos)
-    atan = staticmethod(Jet.atan)
-    sqrt = staticmethod(Jet.sqrt)
-    tanh = staticmethod(Jet.tanh)
+def _namespace(name: str, mod) -> type:
+    """The math namespace of one scalar family: its sin, cos, atan, sqrt and tanh."""
+    fns = {"sin": mod.sin, "cos": mod.cos, "atan": getattr(mod, "atan", None) or mod.arctan,
+           "sqrt": mod.sqrt, "tanh": mod.tanh}
+    return type(name, (), {k: staticmethod(f) for k, f in fns.items()})
 
 
-class _NumpyOps:
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    atan = staticmethod(np.arctan)
-    sqrt = staticmethod(np.sqrt)
-    tanh = staticmethod(np.tanh)
-
-
-class _DrakeOps:
-    sin = staticmethod(dmath.sin)
-    cos = staticmethod(dmath.cos)
-    atan = staticmethod(dmath.atan)
-    sqrt = staticmethod(dmath.sqrt)
-    tanh = staticmethod(dmath.tanh)
+_JetOps = _namespace("_JetOps", Jet)
+_NumpyOps = _namespace("_NumpyOps", np)
+_DrakeOps = _namespace("_DrakeOps", dmath)
 
 
 def ops(x):

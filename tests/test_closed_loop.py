@@ -8,13 +8,12 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from docking.dynamics import DELTA, NX, PSI, R, U, V, VehicleParams, X, Y
+from docking.dynamics import DELTA, NX, PSI, R, U, V, X, Y
 from docking.profile import read_profile
 from models.errors import OutputExistsError, RlpfDockError
 from models.frames import Pose2
 from models.polygons import convex_polygons_intersect as convex_intersect
 from models.scanner import load_scanner
-from models.vehicle import load_vehicle
 from sim.closed_loop.config import (
     ClosedLoopConfigError,
     ControllerConfig,
@@ -33,16 +32,6 @@ from sim.closed_loop.perception import to_odometry_frame
 from sim.closed_loop.planner import DockingPlanner, PlanResult
 from sim.closed_loop.pose_filter import PalletEstimate, PalletPoseFilter
 from sim.closed_loop.scenario import random_docking_scenario
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return load_vehicle("reference-forklift")
-
-
-@pytest.fixture(scope="module")
-def params(spec):
-    return VehicleParams.from_spec(spec)
 
 
 def _state(x=0.0, y=0.0, psi=0.0, u=0.0) -> np.ndarray:
@@ -81,17 +70,22 @@ def test_laser_ports_rate_and_pose(spec):
 
 
 # ---------------------------------------------------------------------------------- odometry
+def _run_odometry(params, cfg, u: float, t: float):
+    """OdometrySystem fed a constant plant state at speed u (m/s), simulated to just before t
+    (s); returns the system and its context."""
+    b = DiagramBuilder()
+    odo = b.AddSystem(OdometrySystem(params, cfg, np.zeros(3)))
+    src = b.AddSystem(ConstantVectorSource(_state(u=u)))
+    b.Connect(src.get_output_port(), odo.GetInputPort("plant_state"))
+    sim = Simulator(b.Build())
+    sim.AdvanceTo(t - 1e-9)
+    return odo, odo.GetMyContextFromRoot(sim.get_context())
+
+
 def test_odometry_rate_and_drift(params):
     cfg = OdometryConfig(speed_scale_error=0.02, yaw_rate_bias=0.0, speed_noise=0.0,
                          yaw_rate_noise=0.0, steer_noise=0.0)
-    b = DiagramBuilder()
-    odo = b.AddSystem(OdometrySystem(params, cfg, np.zeros(3)))
-    src = b.AddSystem(ConstantVectorSource(_state(u=1.0)))
-    b.Connect(src.get_output_port(), odo.GetInputPort("plant_state"))
-    d = b.Build()
-    sim = Simulator(d)
-    sim.AdvanceTo(1.0 - 1e-9)  # 100 updates at 0, 0.01, ..., 0.99
-    ctx = odo.GetMyContextFromRoot(sim.get_context())
+    odo, ctx = _run_odometry(params, cfg, u=1.0, t=1.0)  # 100 updates at 0, 0.01, ..., 0.99
     pose = odo.GetOutputPort("X_OV").Eval(ctx)
     assert pose[0] == pytest.approx(1.02, abs=1e-9)  # 100 steps of 0.01 s at 1.02 m/s
     est = odo.GetOutputPort("estimated_state").Eval(ctx)
@@ -99,13 +93,8 @@ def test_odometry_rate_and_drift(params):
 
     cfg = OdometryConfig(speed_scale_error=0.0, yaw_rate_bias=0.01, speed_noise=0.0,
                          yaw_rate_noise=0.0, steer_noise=0.0)
-    b = DiagramBuilder()
-    odo = b.AddSystem(OdometrySystem(params, cfg, np.zeros(3)))
-    src = b.AddSystem(ConstantVectorSource(_state(u=0.5)))
-    b.Connect(src.get_output_port(), odo.GetInputPort("plant_state"))
-    sim = Simulator(b.Build())
-    sim.AdvanceTo(2.0 - 1e-9)
-    pose = odo.GetOutputPort("X_OV").Eval(odo.GetMyContextFromRoot(sim.get_context()))
+    odo, ctx = _run_odometry(params, cfg, u=0.5, t=2.0)
+    pose = odo.GetOutputPort("X_OV").Eval(ctx)
     assert pose[2] == pytest.approx(0.02, abs=1e-9)  # gyro bias integrates to a yaw drift
 
 

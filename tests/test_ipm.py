@@ -13,15 +13,9 @@ from docking.ipm import BorderedBandedKkt, InteriorPointSolver
 from docking.ocp import DockingOcp, OcpSettings
 from docking.verify import simulate_plan
 from models.frames import Pose2
-from models.vehicle import load_vehicle
 
 START = np.array([0.0, 0.0, 0.15, 0.3])
 PALLET = Pose2(5.5, 0.6, 0.1)
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return load_vehicle("reference-forklift")
 
 
 def _random_knots(rng, n):

@@ -20,15 +20,9 @@ from docking.profile import COLUMNS, OutputExistsError, read_profile, write_prof
 from docking.verify import simulate_plan
 from models.errors import RlpfDockError
 from models.frames import Pose2
-from models.vehicle import load_vehicle
 
 START = np.array([0.0, 0.0, 0.15, 0.5])
 PALLET = Pose2(6.8, 0.4, -0.1)
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return load_vehicle("reference-forklift")
 
 
 @pytest.fixture(scope="module")

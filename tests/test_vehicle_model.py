@@ -23,7 +23,6 @@ from docking.dynamics import (
     R,
     U,
     V,
-    VehicleParams,
     X,
     Y,
     dynamics_components,
@@ -35,16 +34,6 @@ from docking.dynamics import (
 from docking.scalar import Jet
 from models.errors import ModelError, UnknownModelError
 from models.vehicle import load_vehicle, vehicle_from_dict, vehicle_names
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return load_vehicle("reference-forklift")
-
-
-@pytest.fixture(scope="module")
-def params(spec):
-    return VehicleParams.from_spec(spec)
 
 
 def simulate(params, z0, w, t_end, accuracy=1e-8):

@@ -137,16 +137,15 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         prng = np.random.default_rng(seed + n)
         t_bench = time.perf_counter()
 
-        def keep(kind: str, plan: DockingPlan, it=None, ev=None, lin=None, rec=rec,
-                 fails=fails) -> None:
+        def keep(kind: str, plan: DockingPlan, it=None, rec=rec, fails=fails) -> None:
             if not plan.success:
                 fails[kind] += 1
                 return
             r = rec[kind]
             r["t"].append(plan.solve_time)
             r["cpu"].append(plan.cpu_time)
-            r["ev"].append(plan.python_time if ev is None else ev)
-            r["lin"].append(float("nan") if lin is None else lin)
+            r["ev"].append(plan.python_time)
+            r["lin"].append(plan.linalg_time)
             if it is None:
                 it = plan.iterations if plan.iterations is not None else float("nan")
             r["it"].append(float(it))
@@ -154,13 +153,12 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         for _ in range(n_problems):
             st, pal = _random_problem(prng, tip)
             pi = oi.solve(st, pal, warm_start=False)
-            keep("cold_ipm", pi, ev=oi._ipm.last_eval_time, lin=oi._ipm.last_linalg_time)
+            keep("cold_ipm", pi)
             plan = o.solve(st, pal, warm_start=False)
             keep("cold_snopt", plan, it=o.n_evals / len(o.defect_bindings))
             # the default cold solve: the interior point, SNOPT when it fails (same problem)
             if pi.success:
-                keep("cold_default", pi, ev=oi._ipm.last_eval_time,
-                     lin=oi._ipm.last_linalg_time)
+                keep("cold_default", pi)
             elif plan.success:
                 rec["cold_default"]["t"].append(pi.solve_time + plan.solve_time)
                 rec["cold_default"]["cpu"].append(pi.cpu_time + plan.cpu_time)
@@ -178,18 +176,15 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
             o.settings = replace(o.settings, warm_method="ipm")
             keep("warm_snopt", p_nlp, it=o.n_evals / len(o.defect_bindings))
             o._last = plan
-            o._ipm_reset_multipliers()
+            o.forget_multipliers()
             plan2 = o.solve(z1, pal1, warm_start=True)  # after SNOPT: no multipliers stored
             fallbacks += plan2.solver != "ipm"
-            keep("warm_ipm", plan2, ev=o._ipm.last_eval_time if plan2.solver == "ipm" else None,
-                 lin=o._ipm.last_linalg_time if plan2.solver == "ipm" else None)
+            keep("warm_ipm", plan2)
             if plan2.success:  # the next re-solve of the receding horizon: fully warm
                 z2, pal2 = _moved(plan2, o, prng)
                 plan3 = o.solve(z2, pal2, warm_start=True)
                 fallbacks += plan3.solver != "ipm"
-                keep("warm_ipm_chain", plan3,
-                     ev=o._ipm.last_eval_time if plan3.solver == "ipm" else None,
-                     lin=o._ipm.last_linalg_time if plan3.solver == "ipm" else None)
+                keep("warm_ipm_chain", plan3)
         speed[n] = {k: {q: [float(v) for v in vals] for q, vals in r.items()}
                     for k, r in rec.items()}
         speed[n]["fails"] = fails

@@ -9,16 +9,19 @@ x[m], y[m], psi[rad] (the controller's pose estimate in O), plan_id[-], phase[-]
 
 from __future__ import annotations
 
-import csv
-import json
-import time
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from docking.dynamics import PSI, X, Y
-from docking.profile import FORMAT_VERSION, check_writable, sidecar_path
+from docking.profile import (
+    FORMAT_VERSION,
+    check_writable,
+    sidecar_path,
+    write_columns_csv,
+    write_sidecar,
+)
 from docking.profile import json_default as profile_json_default
 from sim.closed_loop.controller import PHASES
 
@@ -43,12 +46,7 @@ def write_executed_profile(result, csv_path: str | Path, *, force: bool = False,
     meta_path = sidecar_path(csv_path)
     check_writable([csv_path, meta_path], force)
     cols = executed_columns(result)
-    with csv_path.open("w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow([f"{n}[{u}]" for n, u in EXEC_COLUMNS])
-        data = np.stack([cols[n] for n, _ in EXEC_COLUMNS], axis=1)
-        for row in data:
-            wr.writerow([repr(float(v)) for v in row])
+    write_columns_csv(csv_path, EXEC_COLUMNS, cols)
     dt = float(np.median(np.diff(cols["t"]))) if len(cols["t"]) > 1 else 0.0
     meta = {
         "format": "rlpf-dock executed steer profile", "version": FORMAT_VERSION,
@@ -57,11 +55,8 @@ def write_executed_profile(result, csv_path: str | Path, *, force: bool = False,
         "phases": list(PHASES),
         "frame": "O: the odometry frame (the vehicle frame at the start), x forward, y left",
         "summary": result.summary(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    if extra:
-        meta.update(extra)
-    meta_path.write_text(json.dumps(meta, indent=2, default=json_default))
+    write_sidecar(meta_path, meta, extra, default=json_default)
     return csv_path, meta_path
 
 
