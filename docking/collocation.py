@@ -20,8 +20,11 @@ all points and perturbations.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
+from docking import compiled
 from docking.dynamics import (
     DELTA,
     FX,
@@ -44,8 +47,23 @@ _FD_STEP = 1e-6  # relative forward-difference step of the contracted Hessians
 _HESS_DIRS = np.r_[np.arange(PSI, DELTA + 1), NX + FX]  # psi ... delta, fx
 
 
+@functools.lru_cache(maxsize=64)
+def _params_vector(params: VehicleParams) -> np.ndarray:
+    v = compiled.Kernels.params_vector(params)
+    v.flags.writeable = False
+    return v
+
+
 def f_and_jac(zk: np.ndarray, wk: np.ndarray, params: VehicleParams):
     """f (P, 12) = d(z, s)/dt at P points and its Jacobian (P, 12, 13) in y = (z[:11], w)."""
+    k = compiled.kernels()
+    if k is not None:
+        return k.f_and_jac(np.concatenate([zk[:, :NX], wk], axis=1), _params_vector(params))
+    return f_and_jac_jet(zk, wk, params)
+
+
+def f_and_jac_jet(zk: np.ndarray, wk: np.ndarray, params: VehicleParams):
+    """:func:`f_and_jac` by the Python Jet evaluation (the fallback, and its reference)."""
     P = zk.shape[0]
     seeds = Jet.seeds(np.concatenate([zk[:, :NX], wk], axis=1))
     comps = dynamics_components(seeds[:NX], seeds[NX:], params)
@@ -64,6 +82,9 @@ def f_and_jac(zk: np.ndarray, wk: np.ndarray, params: VehicleParams):
 
 def f_values(zk: np.ndarray, wk: np.ndarray, params: VehicleParams) -> np.ndarray:
     """f (P, 12) = d(z, s)/dt at P points, plain floats (no derivatives)."""
+    k = compiled.kernels()
+    if k is not None:
+        return k.f(np.concatenate([zk[:, :NX], wk], axis=1), _params_vector(params))
     zt, wt = zk[:, :NX].T, wk.T
     f = np.empty((zk.shape[0], NZ))
     f[:, :NX] = vehicle_dynamics(zt, wt, params).T
@@ -72,7 +93,16 @@ def f_values(zk: np.ndarray, wk: np.ndarray, params: VehicleParams) -> np.ndarra
 
 
 def contracted_hessian(y: np.ndarray, omega: np.ndarray, params: VehicleParams) -> np.ndarray:
-    """H (P, 13, 13) = d^2 (omega' f) / dy^2 at the points y (P, 13) with weights omega (P, 12).
+    """H (P, 13, 13) = d^2 (omega' f) / dy^2 at the points y (P, 13) with weights omega (P, 12)."""
+    k = compiled.kernels()
+    if k is not None:
+        return k.hessian(y, omega, _params_vector(params))
+    return contracted_hessian_fd(y, omega, params)
+
+
+def contracted_hessian_fd(y: np.ndarray, omega: np.ndarray,
+                          params: VehicleParams) -> np.ndarray:
+    """:func:`contracted_hessian` by forward differences of Jet gradients (the fallback).
 
     Only the 9 arguments f depends on nonlinearly matter (x and y do not enter f, v_delta and
     v_delta_cmd enter linearly: their rows and columns of H are zero). Forward differences of
@@ -196,4 +226,5 @@ class HermiteSimpson:
         return Hkk, Hk1, HkT, HTT
 
 
-__all__ = ["NKV", "NY", "NZ", "HermiteSimpson", "contracted_hessian", "f_and_jac"]
+__all__ = ["NKV", "NY", "NZ", "HermiteSimpson", "contracted_hessian", "contracted_hessian_fd",
+           "f_and_jac", "f_and_jac_jet", "f_values"]
