@@ -99,6 +99,10 @@ class InteriorPointSolver:
         self.warm_mu = 1e-7  # initial barrier parameter of a warm start
         self.warm_push = 1e-5  # relative push of a warm start into the bounds
         self.semi_warm_mu = 1e-6  # initial barrier parameter of a warm start without multipliers
+        self.restart_mu = 1e-3  # initial barrier parameter and push of a restarted warm start
+        self.restart_push = 1e-3
+        self.jump_viol: float | None = 0.05  # initial scaled violation of a warm start above
+        #   which it starts as a restart (None: never)
         self.curv_kappa = 1e-10  # curvature test: d_t'W d_t >= kappa |d_t|^2
 
     # --- problem data ---------------------------------------------------------------------------
@@ -203,11 +207,14 @@ class InteriorPointSolver:
         return free, pos, hr, hc, hmask, jr, jc, jmask, qr, qc, qmask, kkt
 
     def solve(self, x0: np.ndarray, warm: bool = False, time_limit: float | None = None,
-              max_iter: int | None = None) -> IpmOutcome:
+              max_iter: int | None = None, restart: bool = False) -> IpmOutcome:
         """Solve from x0 (scaled decision vector); ``warm`` starts with a small barrier
         parameter and the multipliers of the last converged solve (least-squares ones when
-        there are none). ``time_limit`` is CPU time (s). Never raises for a numerical
-        failure: see ``reason``."""
+        there are none). ``restart``: a warm start that has failed once (typically the
+        target jumped and the active bounds change: with a tiny barrier parameter the
+        iterates jam against the old ones), again from x0 with a moderate barrier parameter
+        and push and without the stored multipliers. ``time_limit`` is CPU time (s). Never
+        raises for a numerical failure: see ``reason``."""
         t_start = time.process_time()  # the time limit is on CPU time, like SNOPT's
         n, nv, m = self.n, self.nv, self.m
         max_iter = self.max_iter if max_iter is None else max_iter
@@ -229,19 +236,25 @@ class InteriorPointSolver:
         w_r, w_c = np.r_[hr[hmask], qr[qmask]], np.r_[hc[hmask], qc[qmask]]
 
         # initial point: x0 with the slacks at u r, pushed strictly inside the bounds
-        use_warm = (warm and self.warm is not None and self.warm.zl.shape == (nf,)
-                    and self.warm.y.shape == (m,))
+        use_warm = (warm and not restart and self.warm is not None
+                    and self.warm.zl.shape == (nf,) and self.warm.y.shape == (m,))
         v = np.empty(nv)
         v[:n] = x0
         z0, _, _ = self._split(x0)
         v[n:] = z0[1:, U] * z0[1:, R]
         v = np.where(fixed, lb, v)
+        if warm and not restart and self.jump_viol is not None:
+            # a warm start far from feasible (the target or the start jumped): the active
+            # bounds will change, which a tiny barrier parameter cannot follow (the steps are
+            # cut to nothing by the fraction to the boundary): start as a restart
+            cv_start, _, _ = self._constraints(v, False)
+            restart = float(np.max(np.abs(cv_start))) > self.jump_viol
         # warm: the last solution's multipliers and a small barrier parameter; semi-warm (a
         # warm start without stored multipliers, e.g. after an NLP solve): a small barrier
         # parameter, bound multipliers mu / slack and least-squares constraint multipliers;
         # cold: IPOPT's defaults (mu = 0.1, z = 1, least-squares y)
         semi = warm and not use_warm
-        push = self.warm_push if warm else 1e-2
+        push = (self.restart_push if restart else self.warm_push) if warm else 1e-2
         vf = v[free]
         width = np.where(hasl & hasu, ubf - lbf, np.inf)
         pl = np.minimum(push * np.maximum(1.0, np.abs(lbf)), 0.49 * width)
@@ -249,7 +262,8 @@ class InteriorPointSolver:
         vf = np.where(hasl, np.maximum(vf, lbf + pl), vf)
         vf = np.where(hasu, np.minimum(vf, ubf - pu), vf)
         v[free] = vf
-        mu = self.warm_mu if use_warm else (self.semi_warm_mu if semi else 0.1)
+        mu = (self.warm_mu if use_warm else self.restart_mu if restart
+              else self.semi_warm_mu if semi else 0.1)
         y = None
         if use_warm:
             y = self.warm.y.copy()

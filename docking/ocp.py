@@ -86,6 +86,7 @@ class PlanStatus(StrEnum):
     SOLVER_FAILED = "solver_failed"
     LIMIT_VIOLATION = "limit_violation"
     INACCURATE = "inaccurate"  # the collocation error estimate exceeds the docking tolerance
+    TARGET_MISSED = "target_missed"  # soft terminal pose: the plan ends too far from it
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,24 @@ class OcpSettings:
     # (``solver``) as the fallback when it does not converge; "nlp": the NLP solver only
     cold_method: str = "ipm"
     warm_method: str = "ipm"
-    ipm_max_iter: int = 60
+    ipm_max_iter: int = 60  # interior-point iterations of a warm re-solve (and its restart)
+    ipm_cold_max_iter: int = 100  # of a cold solve (~3 ms each at N = 30; SNOPT costs more)
+    # "hard": the engagement x, y, psi are equality bounds on the last knot; "soft": they are
+    # a heavy quadratic penalty instead (the program is then feasible even when the target has
+    # jumped out of reach or the horizon is short, as in receding-horizon re-plans), and a
+    # plan ending farther than terminal_tol_pos / terminal_tol_yaw from it is TARGET_MISSED;
+    # "soft_warm": soft for warm re-solves, hard for cold solves (from the kinematic guess
+    # the penalty form has poor local solutions: the solvers stop short of the target)
+    terminal: str = "hard"
+    # warm re-solves: the start's lateral velocity and tire forces, which no sensor measures,
+    # "given" (as passed in) or "plan": the last plan's prediction at the start (an estimate
+    # made from noisy yaw rate through the steep tire curve jumps by hundreds of N between
+    # re-plans, and every jump is a transient the re-solve has to plan anew)
+    start_unmeasured: str = "given"
+    terminal_weight_pos: float = 1e4  # 1/m^2
+    terminal_weight_yaw: float = 1e4  # 1/rad^2
+    terminal_tol_pos: float = 0.01  # m
+    terminal_tol_yaw: float = float(np.radians(0.3))  # rad
 
 
 @dataclass
@@ -164,6 +182,9 @@ class DockingPlan:
     #   solve takes on a dedicated core when the machine is shared
     linalg_time: float = float("nan")  # s, the interior point's KKT assembly and LU (nan for
     #   a plan of the NLP solver)
+    end_miss: tuple[float, float] = (0.0, 0.0)  # m, rad: last knot off the engagement pose
+    soft_terminal: bool = False  # the engagement pose was a penalty (end_miss within the
+    #   settings' terminal_tol_*), not an equality
 
     @property
     def success(self) -> bool:
@@ -210,6 +231,12 @@ class DockingOcp:
             if getattr(st, name) not in ("ipm", "nlp"):
                 raise DockingInputError(
                     f"{name} must be 'ipm' or 'nlp', got {getattr(st, name)!r}")
+        if st.start_unmeasured not in ("given", "plan"):
+            raise DockingInputError(
+                f"start_unmeasured must be 'given' or 'plan', got {st.start_unmeasured!r}")
+        if st.terminal not in ("hard", "soft", "soft_warm"):
+            raise DockingInputError(
+                f"terminal must be 'hard', 'soft' or 'soft_warm', got {st.terminal!r}")
         if st.solver not in ("snopt", "ipopt"):
             raise DockingInputError(f"solver must be 'snopt' or 'ipopt', got {st.solver!r}")
         if not 0.0 <= st.entry_speed <= spec.docking_speed_max:
@@ -292,6 +319,9 @@ class DockingOcp:
         self.drive_cost = prog.AddQuadraticCost(
             2 * w.w_drive * (self.sw[FX] / sp.mass) ** 2 * q, np.zeros(N + 1), self.Wv[:, FX],
             is_convex=True)
+        # soft terminal pose (zero unless settings.terminal == "soft"; updated per solve)
+        self.end_cost = prog.AddQuadraticCost(np.zeros((3, 3)), np.zeros(3),
+                                              self.Zv[N, [X, Y, PSI]], is_convex=True)
 
     def _foh_quadratic(self) -> np.ndarray:
         """Q with a^T Q a = int_0^1 a(zeta)^2 dzeta for a first-order hold on the knots."""
@@ -472,12 +502,29 @@ class DockingOcp:
         code, why = reachability(z0, target, sp)
         if code is not None:
             return failed(PlanStatus(code), why)
+        warm = guess is None and warm_start and self._last is not None and self._last.success
+        end = np.array([target.x, target.y, psi_t, st.entry_speed])
+        if warm:
+            zg, wg, Tg = self._shifted_guess(self._last, z0, end)
+            if st.start_unmeasured == "plan":
+                z0 = z0.copy()
+                z0[[V, FYR, FYFR, FYFL]] = zg[0, [V, FYR, FYFR, FYFL]]
         # bounds: path limits, measured start on knot 0, engagement on knot N
         zlb, zub = self._path_state_bounds(z0)
         zlb[0, :NX] = zub[0, :NX] = z0
         zlb[0, S] = zub[0, S] = 0.0
-        end = np.array([target.x, target.y, psi_t, st.entry_speed])
-        zlb[N, [X, Y, PSI, U]] = zub[N, [X, Y, PSI, U]] = end
+        soft = st.terminal == "soft" or (st.terminal == "soft_warm" and warm)
+        w_end = (np.array([st.terminal_weight_pos, st.terminal_weight_pos,
+                           st.terminal_weight_yaw]) if soft else np.zeros(3))
+        if soft:  # w (z - end)^2 in the scaled variables x = z / sz
+            s3 = self.sz[[X, Y, PSI]]
+            self.end_cost.evaluator().UpdateCoefficients(
+                np.diag(2.0 * w_end * s3 ** 2), -2.0 * w_end * s3 * end[:3],
+                float(np.sum(w_end * end[:3] ** 2)))
+            zlb[N, U] = zub[N, U] = end[3]
+        else:
+            self.end_cost.evaluator().UpdateCoefficients(np.zeros((3, 3)), np.zeros(3), 0.0)
+            zlb[N, [X, Y, PSI, U]] = zub[N, [X, Y, PSI, U]] = end
         zlb[N, DELTA] = zub[N, DELTA] = 0.0
         zlb[N, VDELTA] = zub[N, VDELTA] = 0.0
         if st.steady_end != "none":
@@ -485,12 +532,10 @@ class DockingOcp:
                 zlb[N, i] = zub[N, i] = 0.0
         self.zbox.evaluator().set_bounds((zlb / self.sz).ravel(), (zub / self.sz).ravel())
         # initial guess
-        warm = False
         if guess is not None:
             zg, wg, Tg = guess
-        elif warm_start and self._last is not None and self._last.success:
-            zg, wg, Tg = self._shifted_guess(self._last, z0, end)
-            warm = True
+        elif warm:
+            pass  # the shifted last plan, above
         else:
             zg, wg, Tg = kinematic_guess(z0, Pose2(end[0], end[1], psi_t), st.entry_speed, sp,
                                          self.params, N, speed_floor=min(st.u_min,
@@ -514,11 +559,24 @@ class DockingOcp:
                     "steer": float(wts.w_steer * ws[:, VDCMD] @ qn @ ws[:, VDCMD]),
                     "drive": float(wts.w_drive * (ws[:, FX] / sp.mass) @ qn
                                    @ (ws[:, FX] / sp.mass))}
+            miss = zs[N, [X, Y, PSI]] - end[:3]
+            if soft:
+                cost["terminal"] = float(np.sum(w_end * miss ** 2))
             cost = {"J": sum(cost.values()), **cost}
             plan = DockingPlan(status=status, reason=reason, t=np.linspace(0.0, T, N + 1),
                                z=zs, w=ws, T=T, cost=cost, pallet=pal, start=z0, target=target,
                                solver=method, solve_time=solve_time, python_time=python_time,
                                solver_info=info, warm=warm, settings=asdict(st))
+            plan.end_miss = (float(np.hypot(miss[0], miss[1])), float(abs(miss[2])))
+            plan.soft_terminal = soft
+            if plan.success and (plan.end_miss[0] > st.terminal_tol_pos
+                                 or plan.end_miss[1] > st.terminal_tol_yaw):
+                plan.status = PlanStatus.TARGET_MISSED
+                plan.reason = (f"the plan ends {plan.end_miss[0] * 100:.1f} cm / "
+                               f"{np.degrees(plan.end_miss[1]):.2f} deg from the engagement "
+                               f"pose (soft terminal; limits {st.terminal_tol_pos * 100:.1f} "
+                               f"cm / {np.degrees(st.terminal_tol_yaw):.2f} deg): not reachable "
+                               f"from this start")
             if plan.success:
                 viol, what = self.check_limits(plan)
                 plan.max_violation = viol
@@ -544,8 +602,23 @@ class DockingOcp:
 
                 self._ipm = InteriorPointSolver(self)
             t0, c0 = time.perf_counter(), time.process_time()
-            out = self._ipm.solve(x0, warm=warm, max_iter=st.ipm_max_iter,
+            out = self._ipm.solve(x0, warm=warm,
+                                  max_iter=st.ipm_max_iter if warm else st.ipm_cold_max_iter,
                                   time_limit=self.ipm_time_limit)
+            if warm and not out.converged and "time limit" not in out.reason:
+                # once more from the same guess with a larger barrier parameter (see
+                # InteriorPointSolver.solve), within what is left of the time limit
+                left = (None if self.ipm_time_limit is None
+                        else self.ipm_time_limit - (time.process_time() - c0))
+                if left is None or left > 0.0:
+                    first = out
+                    out = self._ipm.solve(x0, warm=True, max_iter=st.ipm_max_iter,
+                                          time_limit=left, restart=True)
+                    out.iterations += first.iterations
+                    out.eval_time += first.eval_time
+                    out.linalg_time += first.linalg_time
+                    if not out.converged:
+                        out.reason = f"{first.reason}; restarted: {out.reason}"
             ipm_time = time.perf_counter() - t0
             ipm_cpu = time.process_time() - c0
             ipm_py = out.eval_time
@@ -647,7 +720,7 @@ class DockingOcp:
             if e > tol and not msg:
                 msg = f"limit violated: {name} by {e:.4g}"
         end_err = float(np.hypot(plan.z[N, X] - plan.target.x, plan.z[N, Y] - plan.target.y))
-        if end_err > 1e-3 and not msg:
+        if end_err > 1e-3 and not msg and not plan.soft_terminal:
             msg = f"end pose misses the engagement pose by {end_err:.4f} m"
         return worst, msg
 

@@ -123,6 +123,58 @@ def test_warm_resolve_updates_in_place(spec, method):
     assert p2.T == pytest.approx(plan.T - 0.1, abs=0.3)
 
 
+def test_soft_terminal_warm_resolve_reaches_or_reports_the_miss(spec):
+    """Receding-horizon settings: the warm re-solve with the engagement pose as a penalty
+    ends on it (within a mm) when it is reachable; a target that jumped out of reach of a
+    short remaining horizon is TARGET_MISSED with the miss in the reason, never a success."""
+    ocp = DockingOcp(spec, OcpSettings(knots=30, terminal="soft_warm"))
+    plan = ocp.solve(START, PALLET, warm_start=False)
+    assert plan.success and not plan.soft_terminal and plan.end_miss == (0.0, 0.0)
+    z1 = plan.state_trajectory(ocp.params).value(0.1).ravel()[:NX]
+    pal = Pose2(PALLET.x + 0.03, PALLET.y - 0.02, PALLET.yaw + np.radians(0.3))
+    p2 = ocp.solve(z1, pal, warm_start=True)
+    assert p2.success and p2.warm and p2.soft_terminal
+    assert p2.end_miss[0] < 1e-3 and p2.end_miss[1] < np.radians(0.05)
+    assert "terminal" in p2.cost and p2.cost["terminal"] < 1e-2
+    chk = simulate_plan(p2, ocp.params)
+    assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
+    # 1 s before the end the pallet estimate jumps 0.4 m sideways: out of reach
+    z_late = p2.state_trajectory(ocp.params).value(p2.T - 1.0).ravel()[:NX]
+    far = Pose2(pal.x, pal.y + 0.4, pal.yaw)
+    p3 = ocp.solve(z_late, far, warm_start=True)
+    assert p3.status is PlanStatus.TARGET_MISSED and not p3.success
+    assert p3.end_miss[0] > 0.1 and "cm" in p3.reason
+
+
+def test_unmeasured_start_states_from_the_last_plan(spec):
+    """start_unmeasured='plan': a warm re-solve takes v and the tire forces at its start
+    from the last plan, not from the (noisy) state passed in; x, y, psi, u, r, delta stay."""
+    from docking.dynamics import FYFL, FYR, R, V
+
+    ocp = DockingOcp(spec, OcpSettings(knots=30, start_unmeasured="plan"))
+    plan = ocp.solve(START, PALLET, warm_start=False)
+    assert plan.success
+    z1 = plan.state_trajectory(ocp.params).value(0.5).ravel()[:NX]
+    noisy = z1.copy()
+    noisy[FYR:FYFL + 1] += np.array([600.0, -300.0, 250.0])
+    noisy[V] += 0.05
+    p2 = ocp.solve(noisy, PALLET, warm_start=True)
+    assert p2.success
+    np.testing.assert_allclose(p2.z[0, FYR:FYFL + 1], z1[FYR:FYFL + 1], atol=60.0)
+    assert abs(p2.z[0, V] - z1[V]) < 0.01
+    for i in (X, Y, PSI, U, R, DELTA):
+        assert p2.z[0, i] == pytest.approx(noisy[i], abs=1e-9)
+    given = DockingOcp(spec, OcpSettings(knots=30))
+    given.solve(START, PALLET, warm_start=False)
+    p3 = given.solve(noisy, PALLET, warm_start=True)
+    if p3.success:
+        assert p3.z[0, FYR] == pytest.approx(noisy[FYR], abs=1e-6)
+    with pytest.raises(DockingInputError):
+        DockingOcp(spec, OcpSettings(start_unmeasured="guess"))
+    with pytest.raises(DockingInputError):
+        DockingOcp(spec, OcpSettings(terminal="loose"))
+
+
 @pytest.mark.parametrize(("start", "pallet", "status"), [
     ([0, 0, 0, 0.5], Pose2(-3.0, 0.0, 0.0), PlanStatus.PALLET_BEHIND),
     ([0, 0, 0, 0.5], Pose2(2.5, 0.0, 0.0), PlanStatus.PALLET_BEHIND),  # tips past the face

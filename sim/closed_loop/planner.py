@@ -34,6 +34,8 @@ class PlanResult:
     warm: bool = False
     cpu_time: float = float("nan")  # s, CPU time of this process during the call (on a
     # machine shared with other jobs the wall time also counts the waits for a core)
+    at_rest: bool = False  # a plan from standstill, the truck held still while it is solved
+    # (the first plan, after a back-off): not a receding-horizon re-plan
 
     @property
     def compute_time(self) -> float:
@@ -82,6 +84,12 @@ class DockingPlanner:
         self.spec, self.params, self.cfg = spec, params, cfg
         self.settings = OcpSettings(knots=int(cfg.knots), entry_speed=cfg.entry_speed,
                                     standoff=cfg.standoff, solver=cfg.solver,
+                                    # warm re-plans: the engagement pose a penalty, not
+                                    # an equality (solvable when the estimate jumps or
+                                    # the horizon is short)
+                                    terminal="soft_warm",
+                                    # v and the tire forces (unmeasured) from the last plan
+                                    start_unmeasured="plan",
                                     accuracy_pos=cfg.plan_accuracy_pos,
                                     accuracy_yaw=float(np.radians(cfg.plan_accuracy_yaw_deg)))
         self.ocp = DockingOcp(spec, self.settings, weights=self.weights(cfg), params=params)
