@@ -42,6 +42,7 @@ class IpmOutcome:
     linalg_time: float  # s in KKT assembly and sparse LU
     max_violation: float  # largest constraint violation (scaled rows)
     reason: str = ""
+    restarted: bool = False  # started as a restart (see InteriorPointSolver.solve)
 
 
 @dataclass
@@ -94,6 +95,7 @@ class InteriorPointSolver:
                                      np.full(kt.size, self.tidx), kt, [self.tidx],
                                      ocp._zidx[1:, R], ocp._zidx[1:, U]])
         self.warm: _Warm | None = None
+        self.last_outcome: IpmOutcome | None = None  # of the last solve
         self._pattern: tuple | None = None
         self._bindings: tuple | None = None
         self.warm_mu = 1e-7  # initial barrier parameter of a warm start
@@ -249,6 +251,12 @@ class InteriorPointSolver:
             # cut to nothing by the fraction to the boundary): start as a restart
             cv_start, _, _ = self._constraints(v, False)
             restart = float(np.max(np.abs(cv_start))) > self.jump_viol
+        use_warm = use_warm and not restart
+
+        def _out(*args, **kw) -> IpmOutcome:
+            self.last_outcome = IpmOutcome(*args, **kw, restarted=restart)
+            return self.last_outcome
+
         # warm: the last solution's multipliers and a small barrier parameter; semi-warm (a
         # warm start without stored multipliers, e.g. after an NLP solve): a small barrier
         # parameter, bound multipliers mu / slack and least-squares constraint multipliers;
@@ -316,7 +324,7 @@ class InteriorPointSolver:
         it = 0
         for it in range(max_iter + 1):
             if time_limit is not None and time.process_time() - t_start > time_limit:
-                return IpmOutcome(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
+                return _out(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
                                   f"time limit of {time_limit:.3f} s reached")
             vf = v[free]
             sl = np.where(hasl, vf - lbf, 1.0)
@@ -333,7 +341,7 @@ class InteriorPointSolver:
             err0 = max(float(np.max(np.abs(rd))) / s_d, viol, float(comp) / s_d)
             if err0 <= self.tol:
                 self.warm = _Warm(y.copy(), zl.copy(), zu.copy())
-                return IpmOutcome(v[:n], True, it, t_ev, t_lin, viol, "converged")
+                return _out(v[:n], True, it, t_ev, t_lin, viol, "converged")
             if it == max_iter:
                 break
             # barrier update (possibly several times while the subproblem is solved)
@@ -359,11 +367,11 @@ class InteriorPointSolver:
             while True:
                 vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(m, -1e-9)])
                 if not kkt.factor(vals):
-                    return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
+                    return _out(v[:n], False, it, t_ev, t_lin, viol,
                                       "singular KKT matrix")
                 sol = kkt.solve(rhs)
                 if not np.all(np.isfinite(sol)):
-                    return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol, "non-finite step")
+                    return _out(v[:n], False, it, t_ev, t_lin, viol, "non-finite step")
                 dx = sol[:nf]
                 # curvature along the tangential component d_t of the step (J d_t = 0, the
                 # solution for the right-hand side (-grad, 0)): the normal component may see
@@ -376,7 +384,7 @@ class InteriorPointSolver:
                 # IPOPT's rule: start from a third of the last shift that worked, then x8
                 shift = max(1e-4, last_shift / 3.0) if shift == 0.0 else 8.0 * shift
                 if shift > 1e8:
-                    return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
+                    return _out(v[:n], False, it, t_ev, t_lin, viol,
                                       "the KKT matrix could not be convexified")
             if shift > 0.0:
                 last_shift = shift
@@ -435,13 +443,13 @@ class InteriorPointSolver:
                     break
             t_ev += time.perf_counter() - t0
             if not accepted:
-                return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
+                return _out(v[:n], False, it, t_ev, t_lin, viol,
                                   "line search failed (the filter rejected every trial step)")
             if not f_type:
                 filt.append(((1.0 - 1e-5) * theta, phi - 1e-8 * theta))
             short = short + 1 if alpha < 1e-3 else 0
             if short >= 5:  # stalled: IPOPT would enter its restoration phase, we give up
-                return IpmOutcome(v[:n], False, it, t_ev, t_lin, viol,
+                return _out(v[:n], False, it, t_ev, t_lin, viol,
                                   "stalled (5 steps shorter than 1e-3 in a row)")
             v = vt
             y = y + alpha * dy
@@ -455,7 +463,7 @@ class InteriorPointSolver:
             t0 = time.perf_counter()
             cv, jv, ev = self._constraints(v, True)
             t_ev += time.perf_counter() - t0
-        return IpmOutcome(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
+        return _out(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
                           f"no convergence in {max_iter} interior-point iterations")
 
 

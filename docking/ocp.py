@@ -137,6 +137,10 @@ class OcpSettings:
     warm_method: str = "ipm"
     ipm_max_iter: int = 60  # interior-point iterations of a warm re-solve (and its restart)
     ipm_cold_max_iter: int = 100  # of a cold solve (~3 ms each at N = 30; SNOPT costs more)
+    # the kinematic guesses a cold interior-point solve tries in turn: their cruise speed as a
+    # fraction of the docking speed limit (a slower path succeeds in about half of the cases
+    # where the first converges to a poor local solution or not at all)
+    cold_guess_speeds: tuple[float, ...] = (1.0, 0.5, 0.3)
     # "hard": the engagement x, y, psi are equality bounds on the last knot; "soft": they are
     # a heavy quadratic penalty instead (the program is then feasible even when the target has
     # jumped out of reach or the horizon is short, as in receding-horizon re-plans), and a
@@ -531,22 +535,30 @@ class DockingOcp:
             for i in ((V, R) if st.steady_end == "rates" else (V, R, FYR, FYFR, FYFL)):
                 zlb[N, i] = zub[N, i] = 0.0
         self.zbox.evaluator().set_bounds((zlb / self.sz).ravel(), (zub / self.sz).ravel())
-        # initial guess
+        # initial guesses: the given one, the shifted last plan, or kinematic paths (a cold
+        # interior-point solve that fails tries the slower ones of cold_guess_speeds next)
+        def vector(zg: np.ndarray, wg: np.ndarray, Tg: float) -> np.ndarray:
+            zg = zg.copy()
+            zg[0, :NX], zg[0, S] = z0, 0.0
+            x = np.zeros(self.prog.num_vars())
+            self.prog.SetDecisionVariableValueInVector(self.Zv, zg / self.sz, x)
+            self.prog.SetDecisionVariableValueInVector(self.Wv, wg / self.sw, x)
+            self.prog.SetDecisionVariableValueInVector(
+                self.Tv, np.array([float(np.clip(Tg, st.t_min, st.t_max)) / self.sT]), x)
+            return x
+
+        def kinematic(frac: float) -> np.ndarray:
+            return vector(*kinematic_guess(
+                z0, Pose2(end[0], end[1], psi_t), st.entry_speed, sp, self.params, N,
+                speed_cap=frac * sp.docking_speed_max,
+                speed_floor=min(st.u_min, st.entry_speed)))
+
         if guess is not None:
-            zg, wg, Tg = guess
+            x0 = vector(*guess)
         elif warm:
-            pass  # the shifted last plan, above
+            x0 = vector(zg, wg, Tg)
         else:
-            zg, wg, Tg = kinematic_guess(z0, Pose2(end[0], end[1], psi_t), st.entry_speed, sp,
-                                         self.params, N, speed_floor=min(st.u_min,
-                                                                         st.entry_speed))
-        zg = zg.copy()
-        zg[0, :NX], zg[0, S] = z0, 0.0
-        Tg = float(np.clip(Tg, st.t_min, st.t_max))
-        x0 = np.zeros(self.prog.num_vars())
-        self.prog.SetDecisionVariableValueInVector(self.Zv, zg / self.sz, x0)
-        self.prog.SetDecisionVariableValueInVector(self.Wv, wg / self.sw, x0)
-        self.prog.SetDecisionVariableValueInVector(self.Tv, np.array([Tg / self.sT]), x0)
+            x0 = kinematic(st.cold_guess_speeds[0])
         wts = self.weights
         qn = self._foh_quadratic()
 
@@ -601,50 +613,10 @@ class DockingOcp:
                 from docking.ipm import InteriorPointSolver
 
                 self._ipm = InteriorPointSolver(self)
-            t0, c0 = time.perf_counter(), time.process_time()
-            out = self._ipm.solve(x0, warm=warm,
-                                  max_iter=st.ipm_max_iter if warm else st.ipm_cold_max_iter,
-                                  time_limit=self.ipm_time_limit)
-            if warm and not out.converged and "time limit" not in out.reason:
-                # once more from the same guess with a larger barrier parameter (see
-                # InteriorPointSolver.solve), within what is left of the time limit
-                left = (None if self.ipm_time_limit is None
-                        else self.ipm_time_limit - (time.process_time() - c0))
-                if left is None or left > 0.0:
-                    first = out
-                    out = self._ipm.solve(x0, warm=True, max_iter=st.ipm_max_iter,
-                                          time_limit=left, restart=True)
-                    out.iterations += first.iterations
-                    out.eval_time += first.eval_time
-                    out.linalg_time += first.linalg_time
-                    if not out.converged:
-                        out.reason = f"{first.reason}; restarted: {out.reason}"
-            ipm_time = time.perf_counter() - t0
-            ipm_cpu = time.process_time() - c0
-            ipm_py = out.eval_time
-            self.n_evals = out.iterations
-            if out.converged:
-                plan = make_plan(out.x, PlanStatus.SUCCESS,
-                                 f"converged (interior point, {out.iterations} iterations)",
-                                 "ipm", ipm_time, ipm_py, None)
-                plan.iterations, plan.cpu_time = out.iterations, ipm_cpu
-                plan.linalg_time = out.linalg_time
-                if plan.success:
-                    self._last = plan
-                    return plan
-                if not self.nlp_fallback:
-                    return plan
-                ipm_note = f"; interior-point plan rejected ({plan.reason})"
-            else:
-                ipm_note = f"; interior point fell back to {st.solver} ({out.reason})"
-                if not self.nlp_fallback:
-                    status = (PlanStatus.ITERATION_LIMIT if "limit" in out.reason
-                              or "no convergence" in out.reason else PlanStatus.SOLVER_FAILED)
-                    plan = make_plan(out.x, status,
-                                     f"interior point did not converge: {out.reason}", "ipm",
-                                     ipm_time, ipm_py, None)
-                    plan.cpu_time, plan.linalg_time = ipm_cpu, out.linalg_time
-                    return plan
+            plan, ipm_note, ipm_time, ipm_cpu, ipm_py = self._solve_ipm(
+                x0, warm, None if guess is not None or warm else kinematic, make_plan)
+            if plan.success or not self.nlp_fallback:
+                return plan
         self.python_time = 0.0
         self.n_evals = 0
         t0, c0 = time.perf_counter(), time.process_time()
@@ -660,6 +632,61 @@ class DockingOcp:
             self._last = plan
             self.forget_multipliers()  # they belong to an older solution
         return plan
+
+    def _solve_ipm(self, x0: np.ndarray, warm: bool, kinematic, make_plan):
+        """The interior point: warm, then (failed, not already restarted) restarted from the
+        same guess; cold, from the kinematic guesses at the speeds of ``cold_guess_speeds``
+        in turn (``kinematic`` None: only x0). Each attempt gets what is left of
+        ``ipm_time_limit``. Returns (plan, note for a fallback, wall s, CPU s, eval s)."""
+        st = self.settings
+        t0, c0 = time.perf_counter(), time.process_time()
+        if warm:
+            attempts = [(x0, False), (x0, True)]
+        else:
+            attempts = [(x0, False)] + [(None, False) for _ in st.cold_guess_speeds[1:]
+                                        if kinematic is not None]
+        iters, ev_t, lin_t, notes, out = 0, 0.0, 0.0, [], None
+        plan = None
+        for k, (x, restart) in enumerate(attempts):
+            left = (None if self.ipm_time_limit is None
+                    else self.ipm_time_limit - (time.process_time() - c0))
+            if k > 0 and ((left is not None and left <= 0.0)
+                          or (warm and (out.converged or out.restarted
+                                        or "time limit" in out.reason))):
+                break  # (a warm plan that converged but was rejected would converge again)
+            if x is None:
+                x = kinematic(st.cold_guess_speeds[k])
+            out = self._ipm.solve(x, warm=warm, restart=restart, time_limit=left,
+                                  max_iter=st.ipm_max_iter if warm else st.ipm_cold_max_iter)
+            iters += out.iterations
+            ev_t += out.eval_time
+            lin_t += out.linalg_time
+            if out.converged:
+                plan = make_plan(out.x, PlanStatus.SUCCESS,
+                                 f"converged (interior point, {iters} iterations)", "ipm",
+                                 time.perf_counter() - t0, ev_t, None)
+                if plan.success:
+                    break
+                notes.append(f"plan rejected: {plan.reason}")
+            else:
+                notes.append(out.reason)
+                status = (PlanStatus.ITERATION_LIMIT if "limit" in out.reason
+                          or "no convergence" in out.reason else PlanStatus.SOLVER_FAILED)
+                plan = make_plan(out.x, status, "interior point did not converge: "
+                                 + "; then ".join(notes), "ipm", time.perf_counter() - t0,
+                                 ev_t, None)
+            if not warm and k + 1 < len(attempts):
+                notes[-1] = f"guess at {st.cold_guess_speeds[k]:.0%} speed: {notes[-1]}"
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        self.n_evals = iters
+        plan.iterations, plan.cpu_time, plan.linalg_time = iters, cpu, lin_t
+        plan.solve_time = wall
+        if plan.success:
+            self._last = plan
+            note = ""
+        else:
+            note = f"; interior point fell back to {st.solver} ({'; then '.join(notes)})"
+        return plan, note, wall, cpu, ev_t
 
     def _classify(self, result) -> tuple[PlanStatus, str, int | None, int | None]:
         details = result.get_solver_details()

@@ -157,3 +157,29 @@ def test_interior_point_time_limit_gives_a_reason(spec):
     ocp2.ipm_time_limit, ocp2.nlp_fallback = 0.0, False
     plan = ocp2.solve(START, PALLET, warm_start=False)
     assert not plan.success and "time limit" in plan.reason
+
+
+def test_warm_start_far_from_feasible_is_restarted(spec):
+    """A warm start far from feasible (here the start's tire forces 1.5 kN off the plan's: a
+    transient the old solution knows nothing of) starts as a restart (larger barrier
+    parameter, no stored multipliers) and converges to the optimum SNOPT finds cold; a start
+    on the plan is an ordinary warm start."""
+    from docking.dynamics import FYFR, FYR
+
+    ocp = DockingOcp(spec, OcpSettings(knots=30))
+    ocp.nlp_fallback = False
+    plan = ocp.solve(START, PALLET, warm_start=False)
+    assert plan.success
+    z = plan.state_trajectory(ocp.params).value(0.5).ravel()[:11]
+    on_plan = ocp.solve(z, PALLET)
+    assert on_plan.success and not ocp._ipm.last_outcome.restarted
+    ocp._last = plan
+    z[FYR] += 1500.0
+    z[FYFR] -= 750.0
+    p = ocp.solve(z, PALLET)
+    assert ocp._ipm.last_outcome.restarted
+    assert p.success and p.solver == "ipm", p.reason
+    cold = DockingOcp(spec, OcpSettings(knots=30, cold_method="nlp")).solve(
+        z, PALLET, warm_start=False)
+    assert cold.success
+    assert p.cost["J"] == pytest.approx(cold.cost["J"], rel=5e-3)

@@ -206,7 +206,8 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
            ["N", "solve", "ok", "wall med [ms]", "wall p99", "CPU med [ms]", "CPU p99",
             "python med", "KKT linalg med", "rest med", "iter med"], rows)
     print("  cold_snopt: SNOPT from the kinematic guess; cold_ipm: the exact-Hessian interior\n"
-          "  point alone from the same guess (failures counted, no fallback); cold_default: the\n"
+          "  point alone from the same guess, then (if it fails) from slower kinematic guesses\n"
+          "  (failures counted, no SNOPT fallback); cold_default: the\n"
           "  default, the interior point then SNOPT when it fails (sum of both times);\n"
           "  warm_snopt: SNOPT from the warm start; warm_ipm: the interior point after a SNOPT\n"
           "  plan (no stored multipliers; SNOPT fallback counted in the time);\n"

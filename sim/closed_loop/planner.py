@@ -107,11 +107,12 @@ class DockingPlanner:
         cfg = self.cfg
         limit = float(time_limit if time_limit is not None
                       else cfg.warm_time_limit if warm else cfg.cold_time_limit)
-        # the interior point solves first (docking/ipm.py); a warm re-solve that fails is not
-        # handed to SNOPT (that would blow the re-plan budget: the controller keeps the last
-        # valid plan, or tries one cold solve), a cold solve falls back to SNOPT/IPOPT
+        # the interior point solves first (docking/ipm.py); only an unhurried cold plan (from
+        # standstill, the full cold limit) falls back to SNOPT/IPOPT when it fails: a re-plan
+        # while moving is not handed over (SNOPT checks its time limit between major
+        # iterations and overruns it by seconds; the controller keeps the last valid plan)
         self.ocp.ipm_time_limit = limit
-        self.ocp.nlp_fallback = not warm
+        self.ocp.nlp_fallback = not warm and limit >= cfg.cold_time_limit
         if self.cfg.solver == "snopt":
             opts["Time limit"] = limit
             if warm:
@@ -147,9 +148,9 @@ class DockingPlanner:
         attempts = [bool(warm and self.has_plan)]
         res = None
         for use_warm in attempts:
+            # (a cold solve leaves the last successful plan as the next warm start: a failed
+            # cold retry does not cost the warm start of the next re-plan)
             self._limit(use_warm, time_limit)
-            if not use_warm:
-                self.ocp.reset_warm_start()
             try:
                 plan = self.ocp.solve(z, X_OP, warm_start=use_warm)
             except (RlpfDockError, RuntimeError, ValueError) as e:
