@@ -1,0 +1,55 @@
+"""The closed loop's adapter to the OCP (sim/closed_loop/planner.py): receding-horizon
+settings, which solves may fall back to SNOPT, and the warm start after a failed cold retry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from docking.dynamics import NX
+from models.frames import Pose2
+from sim.closed_loop.config import ControllerConfig
+from sim.closed_loop.planner import DockingPlanner
+
+START = np.array([0.0, 0.0, 0.1, 0.6])
+PALLET = Pose2(7.0, 0.3, -0.05)
+
+
+@pytest.fixture()
+def planner(spec, params):
+    return DockingPlanner(spec, params, ControllerConfig())
+
+
+def _state(res, params, t):
+    return res.plan.state_trajectory(params).value(t).ravel()[:NX]
+
+
+def test_receding_horizon_settings(planner):
+    st = planner.ocp.settings
+    assert st.terminal == "soft_warm" and st.start_unmeasured == "plan"
+    assert st.standoff == planner.cfg.standoff and st.knots == planner.cfg.knots
+
+
+def test_only_unhurried_cold_plans_fall_back_to_snopt(planner, params):
+    z0 = planner.ocp.full_start(START)
+    res = planner.plan(z0, PALLET, warm=False)  # from standstill: the full cold limit
+    assert res.ok, res.reason
+    assert planner.ocp.nlp_fallback
+    assert planner.ocp.ipm_time_limit == planner.cfg.cold_time_limit
+    warm = planner.plan(_state(res, params, 0.1), PALLET, time_limit=0.09)
+    assert warm.ok and warm.warm
+    assert not planner.ocp.nlp_fallback and planner.ocp.ipm_time_limit == 0.09
+    retry = planner.plan(_state(res, params, 0.1), PALLET, warm=False, time_limit=0.05)
+    assert not planner.ocp.nlp_fallback  # a cold retry while moving: interior point only
+    assert "snopt" not in (retry.plan.solver if retry.plan is not None else "")
+
+
+def test_a_failed_cold_retry_keeps_the_warm_start(planner, params):
+    z0 = planner.ocp.full_start(START)
+    res = planner.plan(z0, PALLET, warm=False)
+    assert res.ok
+    z1 = _state(res, params, 0.2)
+    failed = planner.plan(z1, PALLET, warm=False, time_limit=1e-6)
+    assert not failed.ok and "time limit" in failed.reason
+    nxt = planner.plan(_state(res, params, 0.3), PALLET)
+    assert nxt.ok and nxt.warm, nxt.reason
