@@ -50,6 +50,7 @@ class _Warm:
     y: np.ndarray
     zl: np.ndarray
     zu: np.ndarray
+    mu: float | None = None  # barrier parameter to resume with (None: warm_mu)
 
 
 class InteriorPointSolver:
@@ -245,7 +246,8 @@ class InteriorPointSolver:
         z0, _, _ = self._split(x0)
         v[n:] = z0[1:, U] * z0[1:, R]
         v = np.where(fixed, lb, v)
-        if warm and not restart and self.jump_viol is not None:
+        resuming = use_warm and self.warm.mu is not None  # an unconverged iterate
+        if warm and not restart and not resuming and self.jump_viol is not None:
             # a warm start far from feasible (the target or the start jumped): the active
             # bounds will change, which a tiny barrier parameter cannot follow (the steps are
             # cut to nothing by the fraction to the boundary): start as a restart
@@ -270,8 +272,8 @@ class InteriorPointSolver:
         vf = np.where(hasl, np.maximum(vf, lbf + pl), vf)
         vf = np.where(hasu, np.minimum(vf, ubf - pu), vf)
         v[free] = vf
-        mu = (self.warm_mu if use_warm else self.restart_mu if restart
-              else self.semi_warm_mu if semi else 0.1)
+        mu = (self.warm_mu if use_warm and self.warm.mu is None else self.warm.mu if use_warm
+              else self.restart_mu if restart else self.semi_warm_mu if semi else 0.1)
         y = None
         if use_warm:
             y = self.warm.y.copy()
@@ -324,6 +326,9 @@ class InteriorPointSolver:
         it = 0
         for it in range(max_iter + 1):
             if time_limit is not None and time.process_time() - t_start > time_limit:
+                # the iterate and its multipliers, to resume from (real-time iteration: the
+                # next re-solve continues this one's work)
+                self.warm = _Warm(y.copy(), zl.copy(), zu.copy(), mu)
                 return _out(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
                                   f"time limit of {time_limit:.3f} s reached")
             vf = v[free]

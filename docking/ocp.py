@@ -256,6 +256,8 @@ class DockingOcp:
         self.solver_options = self._default_options()
         self.solver_options.update(solver_options or {})
         self._last: DockingPlan | None = None
+        # a warm re-solve stopped by its time limit: its iterate is the next warm start
+        self._resume: DockingPlan | None = None
         self._ipm = None  # the exact-Hessian interior-point solver, built on first use
         self.python_time = 0.0
         self.n_evals = 0
@@ -509,7 +511,7 @@ class DockingOcp:
         warm = guess is None and warm_start and self._last is not None and self._last.success
         end = np.array([target.x, target.y, psi_t, st.entry_speed])
         if warm:
-            zg, wg, Tg = self._shifted_guess(self._last, z0, end)
+            zg, wg, Tg = self._shifted_guess(self._resume or self._last, z0, end)
             if st.start_unmeasured == "plan":
                 z0 = z0.copy()
                 z0[[V, FYR, FYFR, FYFL]] = zg[0, [V, FYR, FYFR, FYFL]]
@@ -629,7 +631,7 @@ class DockingOcp:
                          self.python_time + ipm_py, info)
         plan.cpu_time = cpu_time
         if plan.success:
-            self._last = plan
+            self._last, self._resume = plan, None
             self.forget_multipliers()  # they belong to an older solution
         return plan
 
@@ -682,9 +684,11 @@ class DockingOcp:
         plan.iterations, plan.cpu_time, plan.linalg_time = iters, cpu, lin_t
         plan.solve_time = wall
         if plan.success:
-            self._last = plan
+            self._last, self._resume = plan, None
             note = ""
         else:
+            if warm:
+                self._resume = plan if "time limit" in out.reason else None
             note = f"; interior point fell back to {st.solver} ({'; then '.join(notes)})"
         return plan, note, wall, cpu, ev_t
 
@@ -809,6 +813,7 @@ class DockingOcp:
 
     def reset_warm_start(self) -> None:
         self._last = None
+        self._resume = None
 
 
 def plan_summary(plan: DockingPlan) -> dict:

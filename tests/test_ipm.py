@@ -183,3 +183,28 @@ def test_warm_start_far_from_feasible_is_restarted(spec):
         z, PALLET, warm_start=False)
     assert cold.success
     assert p.cost["J"] == pytest.approx(cold.cost["J"], rel=5e-3)
+
+
+def test_time_limited_warm_solve_is_resumed(spec):
+    """Real-time iteration: a warm re-solve stopped by its time limit leaves its iterate,
+    multipliers and barrier parameter; the next re-solve continues from them (no restart) and
+    converges to what an unhurried solve finds."""
+    from docking.dynamics import FYFR, FYR
+
+    ocp = DockingOcp(spec, OcpSettings(knots=30))
+    ocp.nlp_fallback = False
+    plan = ocp.solve(START, PALLET, warm_start=False)
+    z = plan.state_trajectory(ocp.params).value(0.5).ravel()[:11]
+    z[FYR] += 1500.0  # far from the old solution: a solve of 10+ iterations
+    z[FYFR] -= 750.0
+    ocp.ipm_time_limit = 0.004
+    first = ocp.solve(z, PALLET)
+    assert not first.success and "time limit" in first.reason
+    assert ocp._ipm.warm.mu is not None and ocp._resume is not None
+    ocp.ipm_time_limit = None
+    nxt = ocp.solve(z, PALLET)
+    assert nxt.success and not ocp._ipm.last_outcome.restarted, nxt.reason
+    assert ocp._resume is None
+    ref = DockingOcp(spec, OcpSettings(knots=30, cold_method="nlp")).solve(
+        z, PALLET, warm_start=False)
+    assert nxt.cost["J"] == pytest.approx(ref.cost["J"], rel=5e-3)
