@@ -23,7 +23,7 @@ from sim.closed_loop.config import (
     load_controller_config,
     save_controller_config,
 )
-from sim.closed_loop.controller import DockingController
+from sim.closed_loop.controller import DockingController, insertion_gains
 from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
 from sim.closed_loop.laser import LaserSystem, default_X_VL
 from sim.closed_loop.odometry import OdometrySystem
@@ -140,6 +140,36 @@ def test_filter_fuses_and_gates_outliers():
         f2.update(moved, R, float(k))
     assert f2.reinits == 1
     np.testing.assert_allclose(f2.est.mean, moved)
+
+
+def test_filter_follows_the_odometry_yaw_drift():
+    """With a gyro bias the pallet turns about the truck in O; the filter's drift-rate state
+    finds the rate and its yaw estimate does not lag behind the drift (as it does without)."""
+    b, u, dt = 0.002, 0.3, 0.08  # rad/s gyro bias, m/s, s between scans
+    X_WP = Pose2(6.0, 0.0, 0.0)
+    R = np.diag([0.002 ** 2, 0.002 ** 2, np.radians(0.15) ** 2])
+    lag = {}
+    for sd in (0.005, 0.0):
+        e = []
+        for seed in range(10):
+            f = PalletPoseFilter(X_WP, FilterConfig(drift_rate_sd=sd))
+            rng = np.random.default_rng(seed)
+            p_est, last = np.zeros(2), np.zeros(2)
+            for k in range(1, 200):  # 16 s straight ahead
+                t = k * dt
+                p_est = p_est + u * dt * np.array([np.cos(b * t), np.sin(b * t)])
+                X_OV = Pose2(p_est[0], p_est[1], b * t)
+                X_OP_true = X_OV @ Pose2(u * t, 0.0, 0.0).inverse() @ X_WP
+                f.predict(float(np.hypot(*(p_est - last))), dt, p_est)
+                last = p_est
+                f.update(X_OP_true.to_array() + rng.normal(0.0, np.sqrt(np.diag(R))), R, t)
+                if t > 11.0:
+                    e.append(f.est.mean[2] - X_OP_true.yaw)
+            if sd > 0:
+                assert f.rate == pytest.approx(b, abs=3e-4)
+        lag[sd] = float(np.mean(e))
+    assert abs(lag[0.0]) > 4e-4  # rad: a random-walk model lags ~0.035 deg behind
+    assert abs(lag[0.005]) < 0.3 * abs(lag[0.0]), lag
 
 
 # ---------------------------------------------------------------------------------- controller
@@ -379,6 +409,65 @@ def test_hand_over_to_insert_only_when_the_line_follower_can_align(spec, params)
     st2 = _status(ctl, ctx)
     assert st2.phase == "approach" and st2.failures == 1 and not st2.must_backoff
     assert st2.lam == pytest.approx(cfg.slow_factor)
+
+
+def test_insertion_gains_place_the_poles_with_the_steer_lag(params):
+    """On the linearised rear-steer kinematics with the steer lag, the insertion's steer-rate
+    command puts the closed-loop poles at the designed roots at every speed; at u = 0 its
+    steer target is the kinematic law tan delta_ref = L (k_lat e + k_head theta)."""
+    cfg = ControllerConfig()
+    L, tau = params.wheelbase, params.tau_delta
+    for u in (0.1, 0.3, 0.9):
+        k_e, k_th, k_d, k_v = insertion_gains(cfg, params, u)
+        # x = (e, theta, delta, v_delta); v_delta_cmd = k_e e + k_th th - k_d delta - k_v v
+        A = np.array([[0.0, u, 0.0, 0.0], [0.0, 0.0, -u / L, 0.0], [0.0, 0.0, 0.0, 1.0],
+                      [k_e / tau, k_th / tau, -k_d / tau, -(1.0 + k_v) / tau]])
+        want = np.r_[np.roots([1.0, cfg.insert_k_head * u, cfg.insert_k_lat * u * u]),
+                     np.roots([1.0, 2.0 * cfg.insert_steer_zeta * cfg.insert_steer_omega,
+                               cfg.insert_steer_omega ** 2])]
+        got = np.linalg.eigvals(A)
+        assert np.sort_complex(np.round(got, 6)) == pytest.approx(
+            np.sort_complex(np.round(want, 6)), abs=1e-3)
+        assert np.all(got.real < 0)
+    k_e, k_th, k_d, _ = insertion_gains(cfg, params, 0.0)
+    assert k_e / k_d == pytest.approx(L * cfg.insert_k_lat)
+    assert k_th / k_d == pytest.approx(L * cfg.insert_k_head)
+
+
+def test_insertion_follows_the_plans_last_curve_onto_the_axis(spec, params):
+    """Right after the hand-over the line follower's reference is the rest of the plan (its
+    steer angle as feedforward, its errors to its own end pose): a truck on the plan has no
+    error to correct, also when the estimate moved since the plan (the plan's end is put on
+    the current engagement pose); past the plan's end the reference is the axis itself."""
+    cfg = ControllerConfig()
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.solve_time = 0.05
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    Simulator(ctl, ctx).AdvanceTo(0.01)
+    st = _status(ctl, ctx)
+    traj, L = st.traj, params.wheelbase
+    zT, _ = traj.reference(traj.T)
+    X_OE = Pose2(zT[X], zT[Y], zT[PSI])
+    for moved in (Pose2(), Pose2(-0.2, 0.03, np.radians(1.5))):  # the estimate moved
+        X_OP = Pose2.from_array(st.X_OP) @ moved
+        X_OT = ctl.planner.engagement(X_OP)
+        for tau in (traj.T - 0.6, traj.T - 0.3):
+            zn, _ = traj.reference(tau)
+            X_OV = X_OT @ X_OE.inverse() @ Pose2(zn[X], zn[Y], zn[PSI])  # on the moved plan
+            z = zn.copy()
+            z[[X, Y, PSI]] = X_OV.to_array()
+            e_n, th_n, d_n, _, _ = ctl._plan_end_reference(st, z, X_OP.to_array(), zn[U])
+            X_PV = X_OP.inverse() @ X_OV
+            assert e_n == pytest.approx((X_PV @ np.array([L, 0.0]))[1], abs=2e-3)
+            assert th_n == pytest.approx(X_PV.yaw, abs=2e-3)
+            assert d_n == pytest.approx(zn[DELTA], abs=0.02)
+        assert abs(th_n) + abs(e_n) > 1e-4  # the plan's last curve, not the axis
+    z = zT.copy()
+    z[[X, Y, PSI]] = (ctl.planner.engagement(Pose2.from_array(st.X_OP)) @
+                      Pose2(0.1, 0.0, 0.0)).to_array()  # 10 cm past the plan's end
+    assert ctl._plan_end_reference(st, z, st.X_OP, 0.3) == (0.0, 0.0, 0.0, 0.0, 0.0)
+    off = DockingController(spec, params, cfg.replace(insert_feedforward=False), planner)
+    assert off._plan_end_reference(st, zT, st.X_OP, 0.3) == (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def test_backoff_reverses_along_the_pocket_axis_until_reachable(spec, params):

@@ -47,9 +47,16 @@ class ControllerConfig:
     # approach: feedback on the pose error to the plan's nearest point (gains per metre)
     track_k_lat: float = 4.0  # 1/m^2, front-axle lateral error to the planned path
     track_k_head: float = 4.0  # 1/m, heading error to the planned path
-    # insertion phase: line following of the pocket axis (gains per metre travelled)
-    insert_k_lat: float = 25.0  # 1/m^2, lateral-error gain (double pole at 5 /m)
-    insert_k_head: float = 10.0  # 1/m, heading-error gain
+    # insertion phase: line following of the pocket axis, pole placement on the rear-steer
+    # kinematics with the steer lag (controller.insertion_gains): (s^2 + k_head u s +
+    # k_lat u^2)(s^2 + 2 zeta omega s + omega^2)
+    insert_k_lat: float = 8.0  # 1/m^2, lateral-error gain: poles at 1 and 8 /m travelled; on
+    insert_k_head: float = 9.0  # 1/m  the slow one the fork middle (~1 m ahead of the front
+    # axle) stays on the axis, and the estimate's yaw noise (x the ~2 m lever to the front
+    # axle) moves the steering 6x less than with the former double pole at 5 /m (25, 10)
+    insert_steer_omega: float = 8.0  # rad/s, the steer-angle loop's pole pair
+    insert_steer_zeta: float = 0.8  # its damping ratio (the old loop, k_steer only: ~0.3)
+    insert_feedforward: bool = True  # the plan's last curve as the insertion's reference
     insert_decel: float = 0.4  # m/s^2, braking to the stop with the heels at the face
     heel_gap: float = 0.02  # m, final gap between the fork heels and the pallet face
     switch_time: float = 0.8  # s of plan left when the approach hands over to the insertion
@@ -97,6 +104,8 @@ class ControllerConfig:
             raise ClosedLoopConfigError("w_time and w_dist cannot both be 0")
         if self.solver not in ("snopt", "ipopt"):
             raise ClosedLoopConfigError("solver must be snopt or ipopt")
+        if self.insert_steer_omega <= 0.0:
+            raise ClosedLoopConfigError("insert_steer_omega must be > 0")
         if not 0.0 < self.slow_factor < 1.0:
             raise ClosedLoopConfigError("slow_factor must be in (0, 1)")
         return self
@@ -136,6 +145,10 @@ class FilterConfig:
     drift_xy_per_s: float = 0.002  # m per sqrt(s): slow forgetting of old detections
     drift_yaw_per_s: float = 0.002  # rad per sqrt(s)
     reinit_after: int = 8  # consecutive gated-out detections that re-start the track
+    drift_rate_sd: float = 0.005  # rad/s, prior sd of the odometry's yaw drift rate (gyro
+    # bias), estimated as a 4th state: in O the pallet turns about the truck at that rate
+    # (0: not estimated, X_OP a random walk only)
+    drift_rate_walk: float = 1e-4  # rad/s per sqrt(s), random walk of that rate
 
 
 @dataclass(frozen=True)

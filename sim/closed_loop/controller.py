@@ -14,9 +14,10 @@ same path, driven slower), tau_n the plan time of the path point nearest to the 
 and (e, theta) the front axle's lateral and heading errors to it. Phases:
 
 * ``approach`` -- OCP plans to the engagement pose (tips ``standoff`` before the face);
-* ``insert`` -- when less than ``switch_time`` of plan is left: follow the pocket axis of X_OP
-  (rear-steer line follower on the front-axle point, gains per metre) at the entry speed and
-  brake to a stop with the fork heels ``heel_gap`` before the face;
+* ``insert`` -- when less than ``switch_time`` of plan is left: follow the pocket axis (rear-steer
+  line follower on the front-axle point, poles placed with the steer lag at the measured speed:
+  :func:`insertion_gains`; the rest of the plan's last curve as its reference) of X_OP at the
+  entry speed and brake to a stop with the fork heels ``heel_gap`` before the face;
 * ``stop`` -- brake and hold, then straighten the wheel at rest (no fresh estimate for
   ``stop_time`` with the tips within ``stale_stop_gap`` of the face; ``max_failures`` failed
   re-plans in a row once the last plan is no longer valid; the pallet estimate too uncertain
@@ -248,6 +249,7 @@ class DockingController(LeafSystem):
             s.last_cold = t
             at_rest = abs(z[U]) < 0.05
             res = self.planner.plan(rest_state(z) if at_rest else z, X_OP, warm=False)
+            res.at_rest = at_rest
             if not at_rest:
                 self._judge_budget(res)
         else:
@@ -402,8 +404,7 @@ class DockingController(LeafSystem):
             delta_ref, vd_ref = self._path_steer(s, z, tau)
             vd = vd_ref + cfg.k_steer * (delta_ref - delta)
         elif s.phase == "insert":
-            delta_ref, u_ref, d = self._line_follow(s, z)
-            vd = cfg.k_steer * (delta_ref - delta)
+            delta_ref, vd, u_ref, d = self._line_follow(s, z)
             vd_ref = vd
             # braking along u_ref = sqrt(2 a d): feedforward -a plus a stiff speed loop
             braking = 0.0 < u_ref < cfg.entry_speed
@@ -466,18 +467,72 @@ class DockingController(LeafSystem):
                              -0.5, 0.5))
 
     def _line_follow(self, s: ControllerState, z: np.ndarray) -> tuple[float, float, float]:
-        """(delta_ref rad, u_ref m/s, heel distance to go m) of the insertion phase."""
+        """(delta_ref rad, v_delta_cmd rad/s, u_ref m/s, heel distance to go m) of the
+        insertion phase."""
         cfg, sp = self.cfg, self.spec
         L = self.params.wheelbase
-        X_PV = Pose2.from_array(s.X_OP).inverse() @ Pose2(z[X], z[Y], z[PSI])
+        X_OP = s.X_OP
+        X_PV = Pose2.from_array(X_OP).inverse() @ Pose2(z[X], z[Y], z[PSI])
         e = float((X_PV @ np.array([L, 0.0]))[1])  # front-axle point across the pocket axis
-        th = float(X_PV.yaw)
-        delta_ref = float(np.arctan(L * (cfg.insert_k_lat * e + cfg.insert_k_head * th)))
-        delta_ref = float(np.clip(delta_ref, -0.5, 0.5))
+        th = float(wrap_angle(X_PV.yaw))
+        u = max(float(z[U]), 0.0)
+        e_n, th_n, delta_n, vd_n, vcmd_n = self._plan_end_reference(s, z, X_OP, u)
+        k_e, k_th, k_delta, k_v = insertion_gains(cfg, self.params, u)
+        delta_ref = float(np.clip(delta_n + np.arctan(
+            (k_e * (e - e_n) + k_th * (th - th_n)) / k_delta), -0.5, 0.5))
+        vd = vcmd_n + k_delta * (delta_ref - z[DELTA]) - k_v * (z[VDELTA] - vd_n)
         x_heel = float((X_PV @ np.array([sp.forks.heel_x, 0.0]))[0])
         d = -cfg.heel_gap - x_heel
         u_ref = float(min(cfg.entry_speed, np.sqrt(2.0 * cfg.insert_decel * max(d, 0.0))))
-        return delta_ref, u_ref, d
+        return delta_ref, float(vd), u_ref, d
+
+
+    def _plan_end_reference(self, s: ControllerState, z: np.ndarray, X_OP: np.ndarray,
+                            u: float) -> tuple[float, float, float, float, float]:
+        """The rest of the plan as the insertion's reference: (e_n m, theta_n rad, delta_n
+        rad, v_delta_n rad/s, v_delta_cmd_n rad/s) of the plan point nearest to the front
+        axle, its errors taken to the plan's own end pose and that end put on the current
+        engagement pose (the estimate may have moved since the plan), the rates scaled to
+        the truck's speed; zeros past the plan's end (or with ``insert_feedforward`` off).
+        At the hand-over the truck is on the plan's last curve (steering up to ~0.45 rad,
+        heading up to ~3 deg off the axis): without this the follower only sees the pose
+        errors and overshoots while the steer lag unwinds the wheel."""
+        if not self.cfg.insert_feedforward or s.traj is None:
+            return 0.0, 0.0, 0.0, 0.0, 0.0
+        L, traj = self.params.wheelbase, s.traj
+        zT, _ = traj.reference(traj.T)
+        X_OE = Pose2(zT[X], zT[Y], zT[PSI])
+        X_EV = self.planner.engagement(Pose2.from_array(X_OP)).inverse() @ \
+            Pose2(z[X], z[Y], z[PSI])
+        p_front = (X_OE @ X_EV) @ np.array([L, 0.0])
+        tau_n = traj.nearest_tau(p_front, traj.T - 1.5, window=1.5)
+        if tau_n >= traj.T - 1e-9:
+            return 0.0, 0.0, 0.0, 0.0, 0.0
+        zn, wn = traj.reference(tau_n)
+        X_EVn = X_OE.inverse() @ Pose2(zn[X], zn[Y], zn[PSI])
+        lam = float(np.clip(u / max(float(zn[U]), 0.05), 0.0, 2.0))
+        return (float((X_EVn @ np.array([L, 0.0]))[1]), float(wrap_angle(X_EVn.yaw)),
+                float(zn[DELTA]), lam * float(zn[VDELTA]), lam * float(wn[VDCMD]))
+
+
+def insertion_gains(cfg: ControllerConfig, params: VehicleParams,
+                    u: float) -> tuple[float, float, float, float]:
+    """(k_e, k_theta, k_delta, k_v) of the insertion's steer-rate command
+    v_delta_cmd = k_e e + k_theta theta - k_delta delta - k_v v_delta, written as
+    k_delta (delta_ref - delta) - k_v v_delta with tan delta_ref = (k_e e + k_theta theta) /
+    k_delta. On e' = u theta, theta' = -u delta / L (front axle, rear steer, linearised),
+    delta' = v_delta, tau v_delta' = v_delta_cmd - v_delta (the controller's tau) it places the
+    poles at the roots of (s^2 + k_head u s + k_lat u^2) (s^2 + 2 zeta w s + w^2): the lateral
+    pair per metre travelled, the steer pair (``insert_steer_omega``, ``insert_steer_zeta``)
+    in time, at every speed u. At u = 0 delta_ref is the kinematic law
+    tan delta_ref = L (k_lat e + k_head theta)."""
+    kl, kh = cfg.insert_k_lat, cfg.insert_k_head
+    w, zeta = cfg.insert_steer_omega, cfg.insert_steer_zeta
+    tau, L = params.tau_delta, params.wheelbase
+    c3 = kh * u + 2.0 * zeta * w
+    c2 = w * w + 2.0 * zeta * w * kh * u + kl * u * u
+    return (tau * kl * w * w * L, tau * (kh * w * w + 2.0 * zeta * w * kl * u) * L, tau * c2,
+            tau * c3 - 1.0)
 
 
 def rest_state(z: np.ndarray) -> np.ndarray:
@@ -492,7 +547,7 @@ def rest_state(z: np.ndarray) -> np.ndarray:
 
 def _summary(res: PlanResult) -> dict:
     return {"ok": res.ok, "status": res.status, "solve_time": res.solve_time,
-            "cpu_time": res.compute_time, "warm": res.warm,
+            "cpu_time": res.compute_time, "warm": res.warm, "at_rest": res.at_rest,
             "T": float(res.plan.T) if res.plan is not None else float("nan"),
             "method": res.plan.solver if res.plan is not None else "",
             "iterations": res.plan.iterations if res.plan is not None else None,

@@ -2,8 +2,13 @@
 Mahalanobis outlier gate and its uncertainty reported.
 
 The pallet stands still in W; in O it appears to move only by the odometry drift, which the
-prediction adds as process noise proportional to the distance travelled. Each detection
-(already in O, with its covariance) is gated by d^2 = nu^T S^-1 nu < ``gate_chi2`` and fused.
+prediction adds as process noise proportional to the distance travelled and the time. A gyro
+bias makes the odometry's yaw drift at a steady rate, and X_OP turns at that rate about the
+truck's position in O (about 0.1 deg/s and several mm/s at the pallet); that rate is a 4th
+state (a slow random walk, prior sd ``drift_rate_sd``), so the estimate follows the drift
+instead of lagging behind it. Each
+detection (already in O, with its covariance) is gated by d^2 = nu^T S^-1 nu < ``gate_chi2``
+and fused.
 """
 
 from __future__ import annotations
@@ -59,14 +64,36 @@ class PalletPoseFilter:
         self.est = PalletEstimate(
             prior.to_array(), np.diag([cfg.prior_sd_xy ** 2, cfg.prior_sd_xy ** 2,
                                        cfg.prior_sd_yaw ** 2]))
+        self.rate = 0.0  # rad/s, the yaw drift rate of O (X_OP turns about the truck)
+        self._P = np.zeros((4, 4))  # covariance of (x, y, yaw, rate)
+        self._P[:3, :3] = self.est.cov
+        self._P[3, 3] = cfg.drift_rate_sd ** 2
 
-    def predict(self, distance: float, dt: float = 0.0) -> None:
-        """Odometry drift over ``distance`` m travelled and ``dt`` s since the last call."""
+    def predict(self, distance: float, dt: float = 0.0, p_OV: np.ndarray | None = None) -> None:
+        """Odometry drift over ``distance`` m travelled and ``dt`` s since the last call; with
+        the truck's position ``p_OV`` (m, in O), X_OP also turns about it by rate * dt."""
         c = self.cfg
         d, dt = max(float(distance), 0.0), max(float(dt), 0.0)
         q = (np.array([c.drift_xy_per_m, c.drift_xy_per_m, c.drift_yaw_per_m]) ** 2 * d
              + np.array([c.drift_xy_per_s, c.drift_xy_per_s, c.drift_yaw_per_s]) ** 2 * dt)
-        self.est.cov = self.est.cov + np.diag(q)
+        P = self._P
+        P[:3, :3] = self.est.cov  # (a caller may have set est.cov)
+        if c.drift_rate_sd > 0.0 and p_OV is not None:
+            a = self.rate * dt
+            r = self.est.mean[:2] - np.asarray(p_OV, dtype=float)
+            ca, sa = np.cos(a), np.sin(a)
+            R = np.array([[ca, -sa], [sa, ca]])
+            self.est.mean[:2] = np.asarray(p_OV, dtype=float) + R @ r
+            self.est.mean[2] = float(wrap_angle(self.est.mean[2] + a))
+            F = np.eye(4)
+            F[:2, :2] = R
+            F[:2, 3] = dt * np.array([-(R @ r)[1], (R @ r)[0]])
+            F[2, 3] = dt
+            P = F @ P @ F.T
+            P[3, 3] += c.drift_rate_walk ** 2 * dt
+        P[:3, :3] += np.diag(q)
+        self._P = P
+        self.est.cov = P[:3, :3].copy()
 
     def measurement_cov(self, R: np.ndarray) -> np.ndarray:
         c = self.cfg
@@ -101,11 +128,17 @@ class PalletPoseFilter:
                 self.reinitialize(z, Rm, t)
             return False
         self.rejected_in_row = 0
-        K = np.linalg.solve(S.T, P.T).T  # P S^-1
-        self.est.mean = self.est.mean + K @ nu
+        P4 = self._P
+        P4[:3, :3] = P
+        K = np.linalg.solve(S.T, P4[:, :3].T).T  # P H^T S^-1, H = [I 0]
+        x = K @ nu
+        self.est.mean = self.est.mean + x[:3]
         self.est.mean[2] = float(wrap_angle(self.est.mean[2]))
-        I_K = np.eye(3) - K
-        self.est.cov = I_K @ P @ I_K.T + K @ Rm @ K.T  # Joseph form
+        self.rate += float(x[3])
+        I_KH = np.eye(4)
+        I_KH[:, :3] -= K
+        self._P = I_KH @ P4 @ I_KH.T + K @ Rm @ K.T  # Joseph form
+        self.est.cov = self._P[:3, :3].copy()
         self.est.stamp = float(t)
         self.est.n_used += 1
         self.est.history.append((t, *np.asarray(z, dtype=float), True))
@@ -116,6 +149,8 @@ class PalletPoseFilter:
         the prior, or an early wrong detection, was far off)."""
         self.est.mean = np.array(z, dtype=float)
         self.est.cov = np.array(R, dtype=float) * 4.0
+        self._P[:3, 3] = self._P[3, :3] = 0.0  # the drift rate kept, uncorrelated
+        self._P[:3, :3] = self.est.cov
         self.est.stamp = float(t)
         self.rejected_in_row = 0
         self.reinits += 1
@@ -147,7 +182,7 @@ class PalletFilterSystem(LeafSystem):
         p = np.array([z[X], z[Y]])
         t = float(context.get_time())
         if self._last["p"] is not None:
-            self.filter.predict(float(np.hypot(*(p - self._last["p"]))), t - self._last["t"])
+            self.filter.predict(float(np.hypot(*(p - self._last["p"]))), t - self._last["t"], p)
         self._last["p"], self._last["t"] = p, t
         det: PerceptionOutput = self.get_input_port(0).Eval(context)
         if det.stamp > self._last["stamp"]:
