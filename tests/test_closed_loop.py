@@ -259,6 +259,46 @@ def test_controller_ports_rate_and_fallback(spec, params):
     assert not st.results[n + 4][1]["warm"]  # the first plan after the stop is cold
 
 
+class TimeLimitedPlanner(FlakyPlanner):
+    """Warm re-solves stop at their time limit (the real-time iteration case) on demand."""
+
+    time_limited = False
+
+    def plan(self, z0, X_OP, warm=True, time_limit=None):
+        if self.time_limited and warm:
+            self.calls = getattr(self, "calls", 0) + 1
+            return PlanResult(False, "iteration_limit", "interior point did not converge: "
+                              "time limit of 0.090 s reached", 0.09, warm=True, cpu_time=0.09)
+        return super().plan(z0, X_OP, warm, time_limit)
+
+
+def test_controller_drives_on_while_a_time_limited_solve_is_resumed(spec, params):
+    """A warm re-solve stopped by its time limit is resumed by the next one: the running plan
+    is driven on at full speed for up to max_pending periods, then it is a failure (slowed)."""
+    cfg = ControllerConfig(max_pending=3)
+    planner = TimeLimitedPlanner(spec, params, cfg)
+    planner.solve_time = 0.05
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    st = _status(ctl, ctx)
+    t0 = float(np.ceil(st.t_set / 0.1 + 1e-9) * 0.1) + 0.1
+    sim.AdvanceTo(t0 - 0.01)
+    pid = _status(ctl, ctx).plan_id
+    planner.time_limited = True
+    sim.AdvanceTo(t0 + 0.21)  # three time-limited re-solves: pending, not failures
+    st = _status(ctl, ctx)
+    assert st.pending == 3 and st.failures == 0 and st.plan_id == pid
+    assert st.lam == pytest.approx(1.0) and st.phase == "approach"
+    sim.AdvanceTo(t0 + 0.31)  # the fourth: a failure, the plan driven on slowed
+    st = _status(ctl, ctx)
+    assert st.failures == 1 and st.pending == 0 and st.lam == pytest.approx(cfg.slow_factor)
+    planner.time_limited = False
+    sim.AdvanceTo(t0 + 0.41)  # a converged re-solve: a new plan at full speed
+    st = _status(ctl, ctx)
+    assert st.plan_id == pid + 1 and st.failures == 0 and st.lam == pytest.approx(1.0)
+
+
 def test_controller_stops_when_too_uncertain_to_enter(spec, params):
     cfg = ControllerConfig()
     planner = FlakyPlanner(spec, params, cfg)

@@ -33,11 +33,14 @@ class ControllerConfig:
     # the heading error at insertion stayed above 0.5 deg; with 1.0 m the re-plans near the
     # plan's end failed more often)
     solver: str = "snopt"
-    warm_time_limit: float = 0.25  # s (CPU), solver time limit of a warm re-solve
+    warm_time_limit: float = 0.09  # s (CPU), solver time limit of a warm re-solve (one
+    # re-plan period with room for the plan checks; a re-solve stopped by it is resumed by
+    # the next one, up to max_pending times)
+    max_pending: int = 3  # time-limited warm re-solves in a row before one counts as failed
     cold_time_limit: float = 2.0  # s, of a cold solve (first plan, retry after a failure)
     warm_optimality_tol: float = 1e-3  # SNOPT major optimality tolerance of warm re-solves
     warm_major_iterations: int = 60  # SNOPT major iterations limit of warm re-solves
-    solve_budget: float = 0.25  # s (CPU) a re-plan may take while the truck moves (the
+    solve_budget: float = 0.1  # s (CPU) a re-plan may take while the truck moves (the
     # warm re-solve plus its cold retry); a slower one is discarded as failed (its plan would
     # start from a state the truck has left) and the last valid plan is kept. A cold plan from
     # rest is used however long it took, the truck held still for that time
@@ -104,6 +107,8 @@ class ControllerConfig:
             raise ClosedLoopConfigError("w_time and w_dist cannot both be 0")
         if self.solver not in ("snopt", "ipopt"):
             raise ClosedLoopConfigError("solver must be snopt or ipopt")
+        if int(self.max_pending) != self.max_pending or self.max_pending < 0:
+            raise ClosedLoopConfigError("max_pending must be an integer >= 0")
         if self.insert_steer_omega <= 0.0:
             raise ClosedLoopConfigError("insert_steer_omega must be > 0")
         if not 0.0 < self.slow_factor < 1.0:

@@ -78,6 +78,7 @@ class ControllerState:
     tau0: float = 0.0  # s, plan clock at t_set
     lam: float = 1.0  # plan clock rate
     failures: int = 0  # consecutive failed re-plans
+    pending: int = 0  # consecutive warm re-solves stopped by their time limit (resumed)
     tick: int = 0
     X_OP: np.ndarray | None = None  # pallet pose used (x, y, yaw in O)
     sd_lat: float = np.inf
@@ -272,13 +273,20 @@ class DockingController(LeafSystem):
         degraded = not fresh
         if res.ok:
             from_rest = s.traj is None
-            s.cold_failures = 0
+            s.cold_failures = s.pending = 0
             s.traj = PlannedTrajectory(res.plan, self.params)
             s.plan_id += 1
             # a cold plan from rest starts once the solver is done (the truck held still)
             s.tau0, s.t_set, s.failures = 0.0, t + (res.compute_time if from_rest else 0.0), 0
             s.lam = cfg.slow_factor if degraded else 1.0
             return
+        if (s.traj is not None and res.status == "iteration_limit"
+                and "time limit" in res.reason and s.pending < cfg.max_pending):
+            # real-time iteration: the next re-plan resumes this solve; the running plan is
+            # driven on unchanged meanwhile (as if the solve took a few periods)
+            s.pending += 1
+            return
+        s.pending = 0
         s.failures += 1
         s.events.append((t, f"re-plan failed ({res.status}): {res.reason[:120]}"))
         if s.traj is None:
