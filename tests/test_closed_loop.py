@@ -200,6 +200,14 @@ def _controller_ctx(spec, params, planner, cfg):
     return ctl, ctx
 
 
+def _started(spec, params, planner, cfg):
+    """The controller with ``planner`` simulated through its first (cold) plan at t = 0."""
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    return ctl, ctx, sim, _status(ctl, ctx)
+
+
 def _status(ctl, ctx):
     return ctl.GetOutputPort("status").Eval(ctx)
 
@@ -278,10 +286,7 @@ def test_controller_drives_on_while_a_time_limited_solve_is_resumed(spec, params
     cfg = ControllerConfig(max_pending=3)
     planner = TimeLimitedPlanner(spec, params, cfg)
     planner.solve_time = 0.05
-    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
-    sim = Simulator(ctl, ctx)
-    sim.AdvanceTo(0.01)
-    st = _status(ctl, ctx)
+    ctl, ctx, sim, st = _started(spec, params, planner, cfg)
     t0 = float(np.ceil(st.t_set / 0.1 + 1e-9) * 0.1) + 0.1
     sim.AdvanceTo(t0 - 0.01)
     pid = _status(ctl, ctx).plan_id
@@ -352,10 +357,7 @@ def test_controller_holds_still_while_a_cold_plan_from_rest_is_solved(spec, para
     cfg = ControllerConfig(solve_budget=0.25)
     planner = FlakyPlanner(spec, params, cfg)
     planner.solve_time = 0.5
-    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
-    sim = Simulator(ctl, ctx)
-    sim.AdvanceTo(0.01)
-    st = _status(ctl, ctx)
+    ctl, ctx, sim, st = _started(spec, params, planner, cfg)
     assert st.plan_id == 1 and st.t_set >= 0.5
     sim.AdvanceTo(0.41)  # still "solving": held, no new solve
     st = _status(ctl, ctx)
