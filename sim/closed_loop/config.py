@@ -44,6 +44,8 @@ class ControllerConfig:
     # warm re-solve plus its cold retry); a slower one is discarded as failed (its plan would
     # start from a state the truck has left) and the last valid plan is kept. A cold plan from
     # rest is used however long it took, the truck held still for that time
+    plan_check_time: float = 0.01  # s (CPU) the checks of a plan take after its solver stops
+    # (limits between the knots, accuracy estimate): a cold retry's solver limit leaves it
     # setpoint tracking between re-plans
     k_steer: float = 8.0  # 1/s, steer-angle feedback into the steer-rate command
     k_speed: float = 2.0  # 1/s, speed feedback into the drive force (times the mass)

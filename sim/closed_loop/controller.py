@@ -259,7 +259,7 @@ class DockingController(LeafSystem):
             budget = cfg.solve_budget
             res = self.planner.plan(self._start_state(s, z, t), X_OP,
                                     time_limit=min(cfg.warm_time_limit, budget))
-            left = budget - res.compute_time
+            left = budget - res.compute_time - cfg.plan_check_time
             if not res.ok and s.traj.T - s.tau(t) > cfg.switch_on_failure and \
                     left > 0.25 * budget:
                 # far from the end (the estimate moved, the warm start is poor): one cold
