@@ -148,7 +148,10 @@ class FilterConfig:
     meas_sd_min_yaw: float = 0.005  # rad
     meas_inflation: float = 2.0  # detection covariance factor
     drift_xy_per_m: float = 0.02  # m of odometry drift (1 sigma) per m travelled
-    drift_yaw_per_m: float = 0.01  # rad per m travelled
+    drift_yaw_per_m: float = 0.003  # rad per sqrt(m) travelled: the gyro bias is the drift
+    # rate state; what remains is its noise, ~3e-4 rad per sqrt(m) at 0.5 m/s (0.01 before the
+    # rate state: the estimate then followed each detection's yaw noise into the insertion;
+    # 100 trials: heading at insertion p95 0.69 -> 0.45 deg)
     drift_xy_per_s: float = 0.002  # m per sqrt(s): slow forgetting of old detections
     drift_yaw_per_s: float = 0.002  # rad per sqrt(s)
     reinit_after: int = 8  # consecutive gated-out detections that re-start the track
