@@ -184,6 +184,8 @@ class FlakyPlanner(DockingPlanner):
         self.calls = getattr(self, "calls", 0) + 1
         if self.fail:
             return PlanResult(False, "solver_failed", "injected failure", 1e-4)
+        if self.solve_time is not None:  # the solve runs to convergence, whatever this
+            time_limit = 10.0  # machine's speed; it reports the injected time
         res = super().plan(z0, X_OP, warm, time_limit)
         if self.solve_time is not None:
             res.solve_time = res.cpu_time = self.solve_time
