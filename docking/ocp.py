@@ -174,7 +174,7 @@ class DockingPlan:
     start: np.ndarray
     target: Pose2
     solver: str  # method: "ipm", "snopt", "ipopt" or "ipm+snopt" / "ipm+ipopt" (fallback)
-    solve_time: float  # s, wall time of the solver call
+    solve_time: float  # s, wall time of the solve, up to the checked plan (limits, accuracy)
     python_time: float  # s, in the numpy defect/derivative evaluation during the solve
     iterations: int | None = None  # major iterations when the solver reports them
     solver_info: int | None = None
@@ -623,13 +623,13 @@ class DockingOcp:
         self.n_evals = 0
         t0, c0 = time.perf_counter(), time.process_time()
         result = self._solver.Solve(self.prog, x0, self._options())
-        solve_time = time.perf_counter() - t0 + ipm_time
-        cpu_time = time.process_time() - c0 + ipm_cpu
         status, reason, info, _ = self._classify(result)
         method = st.solver if not ipm_note else f"ipm+{st.solver}"
-        plan = make_plan(result.GetSolution(), status, reason + ipm_note, method, solve_time,
+        plan = make_plan(result.GetSolution(), status, reason + ipm_note, method, 0.0,
                          self.python_time + ipm_py, info)
-        plan.cpu_time = cpu_time
+        # the times until a checked plan (limits, accuracy), as for the interior point's
+        plan.solve_time = time.perf_counter() - t0 + ipm_time
+        plan.cpu_time = time.process_time() - c0 + ipm_cpu
         if plan.success:
             self._last, self._resume = plan, None
             self.forget_multipliers()  # they belong to an older solution

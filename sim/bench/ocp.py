@@ -214,7 +214,8 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
           "  warm_ipm_chain: the next re-solve, with the interior point's own multipliers")
     print("  python = defect/Jacobian/Hessian evaluation in numpy (for SNOPT: its Python\n"
           "  callbacks); KKT linalg = assembly and banded LU; rest = the remainder of the wall\n"
-          "  time (SNOPT + Drake's wrapper, or the interior point's own vector bookkeeping)")
+          "  time (SNOPT + Drake's wrapper, or the interior point's own vector bookkeeping,\n"
+          "  and for both the checks of the plan: limits between the knots, accuracy)")
     print("  iterations: interior-point iterations, or SNOPT function evaluations; CPU = this\n"
           "  process's CPU time during the solve (its time on a dedicated core); the other\n"
           "  columns are wall times. Machine load during the run: "
