@@ -44,6 +44,11 @@ class IpmOutcome:
     reason: str = ""
     restarted: bool = False  # started as a restart (see InteriorPointSolver.solve)
 
+    @property
+    def time_limited(self) -> bool:
+        """Stopped by the time limit (its iterate and multipliers are kept to resume)."""
+        return self.reason.startswith("time limit")
+
 
 @dataclass
 class _Warm:

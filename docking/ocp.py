@@ -654,7 +654,7 @@ class DockingOcp:
                     else self.ipm_time_limit - (time.process_time() - c0))
             if k > 0 and ((left is not None and left <= 0.0)
                           or (warm and (out.converged or out.restarted
-                                        or "time limit" in out.reason))):
+                                        or out.time_limited))):
                 break  # (a warm plan that converged but was rejected would converge again)
             if x is None:
                 x = kinematic(st.cold_guess_speeds[k])
@@ -688,7 +688,7 @@ class DockingOcp:
             note = ""
         else:
             if warm:
-                self._resume = plan if "time limit" in out.reason else None
+                self._resume = plan if out.time_limited else None
             note = f"; interior point fell back to {st.solver} ({'; then '.join(notes)})"
         return plan, note, wall, cpu, ev_t
 

@@ -128,12 +128,13 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
     dock = [r["dock_time"] for r in ok if r["dock_time"] is not None]
     solves = np.array([s for r in rows for s in r.get("solves", [])]) * 1e3
     cpu = np.array([s for r in rows for s in r.get("cpu", [])], dtype=float) * 1e3
-    is_warm = np.array([w for r in rows for w in r.get("warm", [False] * len(r.get("cpu", [])))],
-                       dtype=bool)
-    is_nlp = np.array([w for r in rows for w in r.get("nlp", [False] * len(r.get("cpu", [])))],
-                      dtype=bool)
-    at_rest = np.array([w for r in rows
-                        for w in r.get("at_rest", [False] * len(r.get("cpu", [])))], dtype=bool)
+
+    def flags(key: str) -> np.ndarray:
+        """One per-re-plan flag of all rows (False where an older row lacks it)."""
+        return np.array([f for r in rows for f in r.get(key, [False] * len(r.get("cpu", [])))],
+                        dtype=bool)
+
+    is_warm, is_nlp, at_rest = flags("warm"), flags("nlp"), flags("at_rest")
     fin = np.isfinite(cpu)
     moving = fin & ~at_rest
     cpu_mov, cpu_warm = cpu[moving], cpu[moving & is_warm]
@@ -152,18 +153,13 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
         ["lateral final (mm)", pct(le, 50), pct(le, 95), pct(le, 100), ""],
         ["heading final (deg)", pct(he, 50), pct(he, 95), pct(he, 100), ""]])
     table("Time", ["quantity", "median", "p95", "p99", "max"], [
-        ["time to dock (s)", pct(dock, 50), pct(dock, 95), pct(dock, 99), pct(dock, 100)],
-        ["plan wall time, all (ms)", pct(solves, 50), pct(solves, 95), pct(solves, 99),
-         pct(solves, 100)],
-        ["plan CPU time, all (ms)", pct(cpu, 50), pct(cpu, 95), pct(cpu, 99), pct(cpu, 100)],
-        [f"  re-plans while moving ({len(cpu_mov)})", pct(cpu_mov, 50), pct(cpu_mov, 95),
-         pct(cpu_mov, 99), pct(cpu_mov, 100)],
-        [f"    warm re-solves ({len(cpu_warm)})", pct(cpu_warm, 50), pct(cpu_warm, 95),
-         pct(cpu_warm, 99), pct(cpu_warm, 100)],
-        [f"    cold retries ({len(cpu_retry)})", pct(cpu_retry, 50), pct(cpu_retry, 95),
-         pct(cpu_retry, 99), pct(cpu_retry, 100)],
-        [f"  plans at standstill ({len(cpu_rest)})", pct(cpu_rest, 50), pct(cpu_rest, 95),
-         pct(cpu_rest, 99), pct(cpu_rest, 100)]],
+        [label] + [pct(x, q) for q in (50, 95, 99, 100)] for label, x in [
+            ("time to dock (s)", dock), ("plan wall time, all (ms)", solves),
+            ("plan CPU time, all (ms)", cpu),
+            (f"  re-plans while moving ({len(cpu_mov)})", cpu_mov),
+            (f"    warm re-solves ({len(cpu_warm)})", cpu_warm),
+            (f"    cold retries ({len(cpu_retry)})", cpu_retry),
+            (f"  plans at standstill ({len(cpu_rest)})", cpu_rest)]],
         note=f"re-plan period {period:.0f} ms (goal: the p99 of the re-plans while moving "
              f"below it; a plan at standstill -- the first, or after a back-off -- holds the "
              f"truck still until it is solved); "
