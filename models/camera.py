@@ -18,8 +18,7 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from models.errors import ModelError
-from models.loader import catalogue, read_yaml, require, resolve
+from models.loader import catalogue, model_doc, read_yaml, resolve
 
 # R_LC of a camera looking straight along x_L: z_C = x_L, x_C = -y_L, y_C = -z_L.
 R_L_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -176,66 +175,48 @@ def _monotonic_r2(k1: float, k2: float, k3: float, cap: float = 4.0) -> float:
     return min(real) if real else cap
 
 
-def _floats(v, n: int, what: str, where: str) -> tuple[float, ...]:
-    try:
-        out = tuple(float(x) for x in v)
-    except (TypeError, ValueError) as e:
-        raise ModelError(f"{where}: {what} must be {n} numbers, got {v!r}") from e
-    if len(out) != n or not all(np.isfinite(out)):
-        raise ModelError(f"{where}: {what} must be {n} finite numbers, got {v!r}")
-    return out
+CAMERA_KEYS = ("name", "aliases", "description", "source", "resolution", "hfov_deg",
+               "intrinsics", "distortion", "X_LC", "frame_rate_hz", "noise")
+MAX_PIXELS = 50_000_000  # a camera of at most 50 Mpx
 
 
 def camera_from_dict(d: dict, where: str = "camera") -> CameraSpec:
-    """Build a CameraSpec from the YAML schema of ``models/data/cameras``."""
-    res = _floats(require(d, "resolution", where), 2, "resolution [width, height]", where)
-    if any(r != int(r) or r < 16 for r in res):
-        raise ModelError(f"{where}: resolution must be two integers >= 16, got {res!r}")
-    width, height = int(res[0]), int(res[1])
-    intr = require(d, "intrinsics", where)
-    if not isinstance(intr, dict):
-        raise ModelError(f"{where}: 'intrinsics' must be a mapping {{fx, fy, cx, cy}}")
-    fx, fy, cx, cy = _floats([require(intr, k, f"{where} intrinsics")
-                              for k in ("fx", "fy", "cx", "cy")], 4, "intrinsics", where)
-    dd = d.get("distortion", {}) or {}
-    if not isinstance(dd, dict) or set(dd) - {"k1", "k2", "p1", "p2", "k3"}:
-        raise ModelError(f"{where}: 'distortion' must be a mapping with keys among "
-                         f"k1, k2, p1, p2, k3; got {dd!r}")
-    dist = _floats([dd.get(k, 0.0) for k in ("k1", "k2", "p1", "p2", "k3")], 5,
-                   "distortion", where)
-    mount = require(d, "X_LC", where)
-    if not isinstance(mount, dict):
-        raise ModelError(f"{where}: 'X_LC' must be a mapping {{xyz: [x, y, z], rpy: [r, p, y]}}")
-    xyz = _floats(require(mount, "xyz", f"{where} X_LC"), 3, "X_LC.xyz", where)
-    rpy = _floats(require(mount, "rpy", f"{where} X_LC"), 3, "X_LC.rpy", where)
-    nd = d.get("noise", {}) or {}
-    try:
-        noise = ImageNoise(**{k: float(v) for k, v in nd.items()})
-    except (TypeError, ValueError) as e:
-        raise ModelError(f"{where}: bad noise field: {e}") from e
-    if fx <= 0 or fy <= 0:
-        raise ModelError(f"{where}: focal lengths fx, fy must be > 0 px")
-    if not (0 < cx < width - 1 and 0 < cy < height - 1):
-        raise ModelError(f"{where}: principal point ({cx}, {cy}) is outside the image")
-    if min(noise.read_sigma, noise.shot_gain, noise.psf_sigma) < 0 \
-            or not 0 <= noise.vignetting < 1:
-        raise ModelError(f"{where}: noise must be >= 0 and vignetting in [0, 1)")
-    rate = float(d.get("frame_rate_hz", 30.0))
-    if not rate > 0:
-        raise ModelError(f"{where}: frame_rate_hz must be > 0")
-    spec = CameraSpec(str(require(d, "name", where)), width, height, fx, fy, cx, cy, dist,
-                      xyz, rpy, noise, rate, str(d.get("description", "")),
-                      str(d.get("source", "")))
-    if "hfov_deg" in d:  # a stated FOV guards against a focal length typo
-        stated = float(d["hfov_deg"])
+    """Build a CameraSpec from the YAML schema of ``models/data/cameras`` (ModelError naming
+    the file, line, field, value and rule of the first bad value)."""
+    f = model_doc(d, where).mapping(CAMERA_KEYS)
+    width, height = (r.int(ge=16, le=100_000) for r in f["resolution"].seq(length=2))
+    if width * height > MAX_PIXELS:
+        f["resolution"].fail(f"more than {MAX_PIXELS / 1e6:g} Mpx")
+    intr = f["intrinsics"].mapping(("fx", "fy", "cx", "cy"))
+    fx, fy = (intr[k].num(gt=0, le=1e6, unit="px, focal length") for k in ("fx", "fy"))
+    cx = intr["cx"].num(gt=0, lt=width - 1, unit="px, the principal point inside the image")
+    cy = intr["cy"].num(gt=0, lt=height - 1, unit="px, the principal point inside the image")
+    dd = f.get("distortion", {}).mapping(("k1", "k2", "p1", "p2", "k3"))
+    dist = tuple(dd.get(k, 0.0).num(ge=-100, le=100) for k in ("k1", "k2", "p1", "p2", "k3"))
+    mount = f["X_LC"].mapping(("xyz", "rpy"))
+    xyz = mount["xyz"].vec(3, ge=-100, le=100, unit="m")
+    rpy = mount["rpy"].vec(3, ge=-2 * np.pi, le=2 * np.pi, unit="rad")
+    nf = f.get("noise", {}).mapping(ImageNoise.__dataclass_fields__)
+    noise = ImageNoise(
+        read_sigma=nf.get("read_sigma", 1.0).num(ge=0, le=255, unit="DN"),
+        shot_gain=nf.get("shot_gain", 0.3).num(ge=0, le=255, unit="DN"),
+        vignetting=nf.get("vignetting", 0.15).num(ge=0, lt=1),
+        psf_sigma=nf.get("psf_sigma", 0.5).num(ge=0, le=100, unit="px"))
+    rate = f.get("frame_rate_hz", 30.0).num(gt=0, le=10_000, unit="Hz")
+    if f.has("aliases"):
+        [a.str(100) for a in f["aliases"].seq()]
+    spec = CameraSpec(f["name"].str(100), width, height, fx, fy, cx, cy, dist, xyz, rpy,
+                      noise, rate, f.get("description", "").text(), f.get("source", "").text())
+    if f.has("hfov_deg"):  # a stated FOV guards against a focal length typo
+        stated = f["hfov_deg"].num(gt=0, lt=180, unit="deg")
         if abs(np.degrees(spec.hfov) - stated) > 0.5:
-            raise ModelError(f"{where}: hfov_deg {stated} disagrees with fx = {fx} px "
-                             f"(pinhole HFOV {np.degrees(spec.hfov):.2f} deg)")
+            f["hfov_deg"].fail(f"disagrees with fx = {fx} px (pinhole HFOV "
+                               f"{np.degrees(spec.hfov):.2f} deg)")
     corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]])
     xy = spec.undistort(corners)
-    if np.max(np.sum(xy**2, axis=1)) > spec.max_r2:
-        raise ModelError(f"{where}: the distortion folds back inside the image "
-                         f"(max r^2 {spec.max_r2:.3f}); check k1, k2, k3")
+    if not np.all(np.isfinite(xy)) or np.max(np.sum(xy**2, axis=1)) > spec.max_r2:
+        dd.fail(f"the distortion folds back inside the image (max r^2 {spec.max_r2:.3f}); "
+                "check k1, k2, k3", value=dist)
     return spec
 
 

@@ -4,25 +4,41 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
 from models.errors import ModelError, UnknownModelError
+from models.files import MB, decode_text, read_bounded
+from models.schema import Doc, Field, load_yaml
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
+MAX_MODEL_BYTES = 1 * MB  # a model YAML file (the shipped ones are < 5 kB)
+
+
+class YamlMapping(dict):
+    """The top-level mapping of a YAML file, with its file name and the line of each field."""
+
+    where: str = ""
+    lines: dict = {}
 
 
 def read_yaml(path: str | Path) -> dict:
-    """Read one YAML mapping; raise ModelError with the file name when it is not one."""
+    """Read one YAML mapping (safe loading, size and nesting limits); ModelError naming the file
+    (and line) when it is not one."""
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"model file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise ModelError(f"{path}: not valid YAML: {e}") from e
+    text = decode_text(read_bounded(path, MAX_MODEL_BYTES, "model file", ModelError), path,
+                       "model file", ModelError)
+    data, lines = load_yaml(text, str(path), ModelError)
     if not isinstance(data, dict):
         raise ModelError(f"{path}: expected a YAML mapping at the top level")
-    return data
+    out = YamlMapping(data)
+    out.where, out.lines = str(path), lines
+    return out
+
+
+def model_doc(d, where: str) -> Field:
+    """The root Field of a model mapping (a :class:`YamlMapping` keeps its file and lines)."""
+    lines = getattr(d, "lines", None) or {}
+    return Doc(getattr(d, "where", "") or where, ModelError, lines).root(d)
 
 
 def catalogue(kind: str) -> dict[str, Path]:
@@ -31,16 +47,18 @@ def catalogue(kind: str) -> dict[str, Path]:
     for p in sorted((DATA_DIR / kind).glob("*.yaml")):
         out[p.stem] = p
         try:
-            aliases = yaml.safe_load(p.read_text()).get("aliases", []) or []
-        except (yaml.YAMLError, AttributeError):
+            aliases = read_yaml(p).get("aliases", []) or []
+        except ModelError:
             aliases = []
-        for a in aliases:
+        for a in aliases if isinstance(aliases, list) else []:
             out[str(a)] = p
     return out
 
 
 def resolve(kind: str, name: str) -> Path:
     """Path of a model given by shipped name, alias, or path to a user's YAML file."""
+    if not isinstance(name, str) or not name:
+        raise UnknownModelError(f"a {kind[:-1]} name must be a non-empty text, got {name!r}")
     if name.endswith((".yaml", ".yml")) or "/" in name:
         p = Path(name)
         if not p.is_file():
@@ -55,6 +73,8 @@ def resolve(kind: str, name: str) -> Path:
 
 
 def require(d: dict, key: str, where: str):
+    if not isinstance(d, dict):
+        raise ModelError(f"{where}: expected a mapping with the field {key!r}, got {d!r}")
     if key not in d:
         raise ModelError(f"{where}: missing field {key!r}")
     return d[key]

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.errors import ModelError, UnknownModelError
-from models.loader import catalogue, read_yaml, require, resolve
+from models.errors import UnknownModelError
+from models.loader import catalogue, model_doc, read_yaml, resolve
 
 FACE_TOL = 0.01  # m; a box whose near side is within this of the face plane is on the face
 
@@ -90,54 +90,76 @@ def rectangles_to_segments(rects: np.ndarray) -> np.ndarray:
     return np.stack([c, np.roll(c, -1, axis=1)], axis=2).reshape(-1, 2, 2)
 
 
-def _box_in_P(part: dict, kind: str, X_BP: np.ndarray, where: str) -> Box:
-    cx, cy = (float(v) for v in require(part, "center", where))
-    dx, dy = (float(v) for v in require(part, "size", where))
-    z0, z1 = (float(v) for v in require(part, "z", where))
-    if dx <= 0 or dy <= 0 or z1 <= z0:
-        raise ModelError(f"{where}: part {part.get('name')!r} has a non-positive size")
+PALLET_KEYS = ("name", "aliases", "description", "source", "appearance", "body", "blocks",
+               "boards", "faces")
+MAX_PARTS = 1000
+_LEN = {"gt": 0, "le": 100.0, "unit": "m"}
+_POS = {"ge": -100.0, "le": 100.0, "unit": "m"}
+
+
+def _box_in_P(part, kind: str, X_BP: tuple[float, float, float], quarter: int) -> Box:
+    """One part (Field of a mapping {name, center, size, z} in B) as a Box in P."""
+    part.mapping(("name", "center", "size", "z"))
+    cx, cy = part["center"].vec(2, **_POS)
+    dx, dy = part["size"].vec(2, **_LEN)
+    z0, z1 = part["z"].vec(2, ge=0.0, le=100.0, unit="m")
+    if not z1 > z0:
+        part["z"].fail("must be [z_min, z_max] with z_max > z_min (m)")
     x, y, yaw = X_BP
-    quarter = int(round(yaw / (np.pi / 2)))
-    if abs(yaw - quarter * np.pi / 2) > 1e-6:
-        raise ModelError(f"{where}: face yaw must be a multiple of 90 deg, got {yaw} rad")
     c, s = round(np.cos(yaw)), round(np.sin(yaw))
     # p_P = R_BP^T (p_B - p_BP)
     px = c * (cx - x) + s * (cy - y)
     py = -s * (cx - x) + c * (cy - y)
     ex, ey = (dx, dy) if quarter % 2 == 0 else (dy, dx)
-    return Box(str(part.get("name", "")), kind, (px - ex / 2, px + ex / 2),
+    return Box(part.get("name", "").text(100), kind, (px - ex / 2, px + ex / 2),
                (py - ey / 2, py + ey / 2), (z0, z1))
 
 
+def _face_pose(faces, face: str) -> tuple[tuple[float, float, float], int]:
+    """X_BP = (x, y, yaw) of one face and its yaw in quarter turns."""
+    fd = dict(faces.items())[face].mapping(("X_BP",))
+    x, y, yaw = fd["X_BP"].vec(3, **_POS)
+    quarter = int(round(yaw / (np.pi / 2)))
+    if abs(yaw - quarter * np.pi / 2) > 1e-6:
+        fd["X_BP"].fail("the face yaw must be a multiple of 90 deg (pi/2 rad)")
+    return (x, y, yaw), quarter
+
+
 def pallet_from_dict(d: dict, face: str | None = None, where: str = "pallet") -> PalletModel:
-    """Build a PalletModel from the YAML schema of ``models/data/pallets``."""
-    type_name = str(require(d, "name", where))
-    faces = require(d, "faces", where)
-    if not isinstance(faces, dict) or not faces:
-        raise ModelError(f"{where}: 'faces' must map face names to {{X_BP: [x, y, yaw]}}")
-    face = str(face) if face is not None else str(next(iter(faces)))
-    if face not in {str(k) for k in faces}:
+    """Build a PalletModel from the YAML schema of ``models/data/pallets`` (ModelError naming
+    the file, line, field, value and rule of the first bad value)."""
+    f = model_doc(d, where).mapping(PALLET_KEYS)
+    type_name = f["name"].str(100)
+    faces = f["faces"].mapping()
+    if not faces.value:
+        faces.fail("must map face names to {X_BP: [x, y, yaw]}")
+    names = [k for k, _ in faces.items()]
+    face = str(face) if face is not None else names[0]
+    if face not in names:
         raise UnknownModelError(
-            f"pallet {type_name!r} has no face {face!r}; faces: {', '.join(map(str, faces))}")
-    fd = {str(k): v for k, v in faces.items()}[face]
-    X_BP = np.array(require(fd, "X_BP", f"{where} face {face}"), dtype=float)
-    if X_BP.shape != (3,):
-        raise ModelError(f"{where}: X_BP must be [x, y, yaw]")
-    boxes = [_box_in_P(p, "block", X_BP, where) for p in require(d, "blocks", where)]
-    boxes += [_box_in_P(p, "board", X_BP, where) for p in d.get("boards", []) or []]
-    if not any(b.kind == "block" for b in boxes):
-        raise ModelError(f"{where}: a pallet needs at least one block")
+            f"pallet {type_name!r} has no face {face!r}; faces: {', '.join(names)}")
+    X_BP, quarter = _face_pose(faces, face)
+    blocks = f["blocks"].seq(min_len=1, max_len=MAX_PARTS)
+    boards = f.get("boards", []).seq(max_len=MAX_PARTS)
+    boxes = [_box_in_P(p, "block", X_BP, quarter) for p in blocks]
+    boxes += [_box_in_P(p, "board", X_BP, quarter) for p in boards]
     xs = [v for b in boxes for v in b.x]
     ys = [v for b in boxes for v in b.y]
     if abs(min(xs)) > FACE_TOL:
-        raise ModelError(f"{where}: face {face} is not on the pallet outline (min x_P = {min(xs)})")
-    color = tuple(float(c) for c in (d.get("appearance", {}) or {}).get("color_rgb",
-                                                                          [0.7, 0.6, 0.4]))
+        dict(faces.items())[face].fail(
+            f"the face is not on the pallet outline (min x_P = {min(xs):.4f} m, must be "
+            f"within {FACE_TOL} m of 0)")
+    app = f.get("appearance", {}).mapping(("color_rgb", "material"))
+    color = app.get("color_rgb", [0.7, 0.6, 0.4]).vec(3, ge=0.0, le=1.0)
+    app.get("material", "").text(100)
+    body = f.get("body", {}).mapping(("length", "width", "height"))
+    for k in ("length", "width", "height"):
+        body.get(k, 1.0).num(**_LEN)
     return PalletModel(
         name=f"{type_name}-{face}", type_name=type_name, face=face,
-        description=str(d.get("description", "")), boxes=tuple(boxes), color_rgb=color,
+        description=f.get("description", "").text(), boxes=tuple(boxes), color_rgb=color,
         length=max(xs) - min(xs), width=max(ys) - min(ys),
-        height=max(v for b in boxes for v in b.z), source=str(d.get("source", "")), raw=d)
+        height=max(v for b in boxes for v in b.z), source=f.get("source", "").text(), raw=d)
 
 
 def pallet_names() -> list[str]:
@@ -154,6 +176,8 @@ def pallet_names() -> list[str]:
 def load_pallet(name: str) -> PalletModel:
     """Load a pallet by '<type>-<face>' (e.g. 'epal-800'), '<type>' (its first face), or a path
     to a user's YAML file of the same schema, optionally followed by ':<face>'."""
+    if not isinstance(name, str) or not name:
+        raise UnknownModelError(f"a pallet name must be a non-empty text, got {name!r}")
     face = None
     if name.endswith((".yaml", ".yml")) or ".yaml:" in name or ".yml:" in name or "/" in name:
         path, _, face = name.partition(":")

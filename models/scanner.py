@@ -6,8 +6,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from models.errors import ModelError
-from models.loader import catalogue, read_yaml, require, resolve
+from models.loader import catalogue, model_doc, read_yaml, resolve
 
 
 @dataclass(frozen=True)
@@ -63,30 +62,39 @@ class ScannerSpec:
         return asdict(self)
 
 
+SCANNER_KEYS = ("name", "aliases", "description", "source", "angle_min", "angle_increment",
+                "num_beams", "scan_rate_hz", "range_min", "range_max", "beam_divergence", "noise")
+MAX_BEAMS = 100_000
+
+
 def scanner_from_dict(d: dict, where: str = "scanner") -> ScannerSpec:
-    nd = d.get("noise", {}) or {}
-    try:
-        noise = RangeNoise(**{k: float(v) for k, v in nd.items()})
-    except TypeError as e:
-        raise ModelError(f"{where}: bad noise field: {e}") from e
-    spec = ScannerSpec(
-        name=str(require(d, "name", where)),
-        angle_min=float(require(d, "angle_min", where)),
-        angle_increment=float(require(d, "angle_increment", where)),
-        num_beams=int(require(d, "num_beams", where)),
-        scan_rate_hz=float(require(d, "scan_rate_hz", where)),
-        range_min=float(require(d, "range_min", where)),
-        range_max=float(require(d, "range_max", where)),
-        beam_divergence=float(d.get("beam_divergence", 0.0)),
-        noise=noise, description=str(d.get("description", "")),
-        source=str(d.get("source", "")))
-    if spec.angle_increment <= 0 or spec.num_beams < 2:
-        raise ModelError(f"{where}: angle_increment must be > 0 and num_beams >= 2")
-    if not 0 <= spec.range_min < spec.range_max:
-        raise ModelError(f"{where}: need 0 <= range_min < range_max")
-    if min(noise.range_sigma, noise.quantization, noise.mixed_pixel_prob, noise.dropout_prob) < 0:
-        raise ModelError(f"{where}: noise parameters must be >= 0")
-    return spec
+    """Build a ScannerSpec from the YAML schema of ``models/data/scanners`` (ModelError naming
+    the file, line, field, value and rule of the first bad value)."""
+    f = model_doc(d, where).mapping(SCANNER_KEYS)
+    nf = f.get("noise", {}).mapping(RangeNoise.__dataclass_fields__)
+    noise = RangeNoise(**{
+        k: nf.get(k, getattr(RangeNoise, k)).num(ge=0 if k != "range_bias" else None,
+                                                 le=1 if k.endswith("_prob") else None, unit=u)
+        for k, u in (("range_sigma", "m"), ("range_bias", "m"), ("quantization", "m"),
+                     ("mixed_pixel_prob", ""), ("mixed_pixel_min_gap", "m"),
+                     ("dropout_prob", ""))})
+    inc = f["angle_increment"].num(gt=0, le=np.pi, unit="rad")
+    n = f["num_beams"].int(ge=2, le=MAX_BEAMS)
+    if (n - 1) * inc > 2 * np.pi + 1e-9:
+        f["num_beams"].fail(f"{n} beams of {inc:g} rad span more than a full turn")
+    r_min = f["range_min"].num(ge=0, unit="m")
+    r_max = f["range_max"].num(gt=r_min, unit="m")
+    if f.has("aliases"):
+        [a.str(100) for a in f["aliases"].seq()]
+    return ScannerSpec(
+        name=f["name"].str(100), angle_min=f["angle_min"].num(ge=-2 * np.pi, le=2 * np.pi,
+                                                              unit="rad"),
+        angle_increment=inc, num_beams=n,
+        scan_rate_hz=f["scan_rate_hz"].num(gt=0, le=1000, unit="Hz"),
+        range_min=r_min, range_max=r_max,
+        beam_divergence=f.get("beam_divergence", 0.0).num(ge=0, lt=np.pi / 2, unit="rad"),
+        noise=noise, description=f.get("description", "").text(),
+        source=f.get("source", "").text())
 
 
 def load_scanner(name: str) -> ScannerSpec:

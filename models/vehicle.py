@@ -10,8 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from models.errors import ModelError
-from models.loader import catalogue, read_yaml, require, resolve
+from models.loader import catalogue, model_doc, read_yaml, resolve
 
 GRAVITY = 9.81  # m/s^2
 
@@ -104,63 +103,55 @@ class VehicleSpec:
         return asdict(self)
 
 
-def _pos(d: dict, key: str, where: str) -> float:
-    v = float(require(d, key, where))
-    if not np.isfinite(v) or v <= 0:
-        raise ModelError(f"{where}: {key} must be a finite number > 0, got {v}")
-    return v
+VEHICLE_KEYS = ("name", "aliases", "description", "source", "mass", "yaw_inertia", "com_x",
+                "com_height", "wheelbase", "front_track", "forks", "body_outline", "steer",
+                "longitudinal", "tires")
+_M = "m"
+
+
+def _pos(f, key: str, unit: str, le: float = 1e6) -> float:
+    return f[key].num(gt=0, le=le, unit=unit)
 
 
 def vehicle_from_dict(d: dict, where: str = "vehicle") -> VehicleSpec:
-    """Build a :class:`VehicleSpec` from the mapping of a vehicle YAML file."""
-    fd = require(d, "forks", where)
-    sd = require(d, "steer", where)
-    ld = require(d, "longitudinal", where)
-    td = require(d, "tires", where)
-    for sub, name in ((fd, "forks"), (sd, "steer"), (ld, "longitudinal"), (td, "tires")):
-        if not isinstance(sub, dict):
-            raise ModelError(f"{where}: {name} must be a mapping")
-    forks = ForkSpec(*(_pos(fd, k, f"{where}.forks")
+    """Build a :class:`VehicleSpec` from the mapping of a vehicle YAML file (ModelError naming
+    the file, line, field, value and rule of the first bad value)."""
+    f = model_doc(d, where).mapping(VEHICLE_KEYS)
+    fd = f["forks"].mapping(("heel_x", "length", "width", "thickness", "spacing"))
+    sd = f["steer"].mapping(("delta_max", "rate_max", "tau"))
+    ld = f["longitudinal"].mapping(("speed_max", "docking_speed_max", "accel_max",
+                                    "decel_max", "lateral_accel_max"))
+    td = f["tires"].mapping(("B", "C", "mu", "E", "relaxation_length"))
+    forks = ForkSpec(*(_pos(fd, k, _M, 100.0)
                        for k in ("heel_x", "length", "width", "thickness", "spacing")))
-    try:
-        e = float(require(td, "E", f"{where}.tires"))
-    except (TypeError, ValueError) as err:
-        raise ModelError(f"{where}.tires: E must be a number") from err
-    tires = TireSpec(B=_pos(td, "B", f"{where}.tires"), C=_pos(td, "C", f"{where}.tires"),
-                     mu=_pos(td, "mu", f"{where}.tires"), E=e,
-                     relaxation_length=_pos(td, "relaxation_length", f"{where}.tires"))
-    try:
-        outline = tuple((float(p[0]), float(p[1])) for p in require(d, "body_outline", where))
-    except (TypeError, ValueError, IndexError) as err:
-        raise ModelError(f"{where}: body_outline must be a list of [x, y] points") from err
-    spec = VehicleSpec(
-        name=str(require(d, "name", where)),
-        mass=_pos(d, "mass", where), yaw_inertia=_pos(d, "yaw_inertia", where),
-        com_x=_pos(d, "com_x", where), com_height=_pos(d, "com_height", where),
-        wheelbase=_pos(d, "wheelbase", where), front_track=_pos(d, "front_track", where),
-        forks=forks, body_outline=outline,
-        delta_max=_pos(sd, "delta_max", f"{where}.steer"),
-        steer_rate_max=_pos(sd, "rate_max", f"{where}.steer"),
-        tau_delta=_pos(sd, "tau", f"{where}.steer"),
-        speed_max=_pos(ld, "speed_max", f"{where}.longitudinal"),
-        docking_speed_max=_pos(ld, "docking_speed_max", f"{where}.longitudinal"),
-        accel_max=_pos(ld, "accel_max", f"{where}.longitudinal"),
-        decel_max=_pos(ld, "decel_max", f"{where}.longitudinal"),
-        lateral_accel_max=_pos(ld, "lateral_accel_max", f"{where}.longitudinal"),
-        tires=tires, description=str(d.get("description", "")), source=str(d.get("source", "")))
-    if not spec.com_x < spec.wheelbase:
-        raise ModelError(f"{where}: com_x must lie between the rear wheel and the front axle")
-    if not spec.delta_max < np.pi / 2:
-        raise ModelError(f"{where}: steer.delta_max must be < pi/2")
-    if spec.forks.heel_x <= spec.wheelbase:
-        raise ModelError(f"{where}: forks.heel_x must be ahead of the front axle")
-    if spec.docking_speed_max > spec.speed_max:
-        raise ModelError(f"{where}: docking_speed_max must not exceed speed_max")
-    if len(outline) < 3:
-        raise ModelError(f"{where}: body_outline needs at least 3 points")
-    if tires.E >= 1.0:
-        raise ModelError(f"{where}: tires.E must be < 1")
-    return spec
+    tires = TireSpec(B=_pos(td, "B", "1/rad"), C=_pos(td, "C", ""), mu=_pos(td, "mu", "", 10.0),
+                     E=td["E"].num(ge=-100, lt=1.0),
+                     relaxation_length=_pos(td, "relaxation_length", _M, 100.0))
+    outline = tuple(p.vec(2, ge=-100, le=100, unit=_M)
+                    for p in f["body_outline"].seq(min_len=3, max_len=1000))
+    wheelbase = _pos(f, "wheelbase", _M, 100.0)
+    com_x = f["com_x"].num(gt=0, lt=wheelbase, unit="m, between the rear wheel and the front "
+                                                     "axle")
+    if forks.heel_x <= wheelbase:
+        fd["heel_x"].fail(f"must be ahead of the front axle (> wheelbase {wheelbase:g} m)")
+    speed_max = _pos(ld, "speed_max", "m/s", 100.0)
+    if f.has("aliases"):
+        [a.str(100) for a in f["aliases"].seq()]
+    return VehicleSpec(
+        name=f["name"].str(100), mass=_pos(f, "mass", "kg"),
+        yaw_inertia=_pos(f, "yaw_inertia", "kg m^2"), com_x=com_x,
+        com_height=_pos(f, "com_height", _M, 100.0), wheelbase=wheelbase,
+        front_track=_pos(f, "front_track", _M, 100.0), forks=forks, body_outline=outline,
+        delta_max=sd["delta_max"].num(gt=0, lt=np.pi / 2, unit="rad"),
+        steer_rate_max=_pos(sd, "rate_max", "rad/s", 100.0),
+        tau_delta=_pos(sd, "tau", "s", 100.0), speed_max=speed_max,
+        docking_speed_max=ld["docking_speed_max"].num(gt=0, le=speed_max,
+                                                      unit="m/s, at most speed_max"),
+        accel_max=_pos(ld, "accel_max", "m/s^2", 100.0),
+        decel_max=_pos(ld, "decel_max", "m/s^2", 100.0),
+        lateral_accel_max=_pos(ld, "lateral_accel_max", "m/s^2", 100.0),
+        tires=tires, description=f.get("description", "").text(),
+        source=f.get("source", "").text())
 
 
 def load_vehicle(name: str) -> VehicleSpec:

@@ -9,7 +9,10 @@ the points and counted. Negative ranges are not a measurement and make the scan 
 File format: one scan per ``.json`` file, an object with the fields ``angle_min``,
 ``angle_increment`` (> 0), ``range_min``, ``range_max``, ``ranges`` (numbers or null) and
 optionally ``angle_max``, ``intensities`` (same length as ranges), ``stamp`` (s),
-``frame_id``, ``time_increment``, ``scan_time``; ``.jsonl`` files hold one such object per line.
+``frame_id``, ``time_increment``, ``scan_time``, ``meta``; ``.jsonl`` files hold one such
+object per line. Every number must be finite; a bad file raises InvalidScanError naming the file
+(and the line of a ``.jsonl``), the field, the value and the rule. Limits: MAX_SCAN_BYTES per
+``.json`` file and per ``.jsonl`` line, MAX_BEAMS beams.
 """
 
 from __future__ import annotations
@@ -22,9 +25,24 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import InvalidScanError, refuse_overwrite
+from models.errors import InvalidScanError
+from models.files import MB, read_bounded, write_atomic
+from models.schema import Doc, Field
 
 REQUIRED = ("angle_min", "angle_increment", "range_min", "range_max", "ranges")
+OPTIONAL = ("angle_max", "intensities", "stamp", "frame_id", "time_increment", "scan_time",
+            "meta")
+MAX_SCAN_BYTES = 16 * MB  # one .json scan file, or one line of a .jsonl
+MAX_BEAMS = 100_000
+_SCALARS = {  # field: rule of LaserScan and of scan files
+    "angle_min": {"ge": -4 * math.pi, "le": 4 * math.pi, "unit": "rad"},
+    "angle_increment": {"gt": 0.0, "le": math.pi, "unit": "rad, counter-clockwise"},
+    "range_min": {"ge": 0.0, "unit": "m"},
+    "range_max": {"unit": "m"},
+    "stamp": {"unit": "s"},
+    "time_increment": {"ge": 0.0, "unit": "s"},
+    "scan_time": {"ge": 0.0, "unit": "s"},
+}
 
 
 @dataclass(frozen=True)
@@ -44,32 +62,43 @@ class LaserScan:
     meta: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        r = np.asarray(self.ranges, dtype=float)
-        if r.ndim != 1 or r.size == 0:
-            raise InvalidScanError(f"ranges must be a non-empty 1D array, got shape {r.shape}")
-        for k in ("angle_min", "angle_increment", "range_min", "range_max", "stamp"):
-            v = getattr(self, k)
-            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-                raise InvalidScanError(f"{k} must be a finite number, got {v!r}")
-        if self.angle_increment <= 0:
-            raise InvalidScanError(
-                f"angle_increment must be > 0 (counter-clockwise), got {self.angle_increment}")
-        if not 0 <= self.range_min < self.range_max:
-            raise InvalidScanError(
-                f"need 0 <= range_min < range_max, got {self.range_min}, {self.range_max}")
+        f = Doc("LaserScan", InvalidScanError).root(self.__dict__)
+        for k, rule in _SCALARS.items():
+            if k == "range_max":
+                rule = {"gt": self.range_min, "unit": "m, above range_min"}
+            object.__setattr__(self, k, f[k].num(**rule))
+        f["frame_id"].str(200)
+        f["meta"].mapping()
+        try:
+            r = np.array(self.ranges, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            f["ranges"].fail("must be a 1D array of ranges (m)", value=type(self.ranges))
+        if r.ndim != 1 or not 0 < r.size <= MAX_BEAMS:
+            f["ranges"].fail(f"must be a non-empty 1D array of at most {MAX_BEAMS} ranges",
+                             value=f"shape {r.shape}")
         if (r.size - 1) * self.angle_increment > 2 * np.pi + 1e-9:
-            raise InvalidScanError(
-                f"{r.size} beams of {self.angle_increment} rad span more than a full turn")
-        if np.any(r < 0):
-            i = int(np.flatnonzero(r < 0)[0])
-            raise InvalidScanError(f"negative range {r[i]} at beam {i}: ranges must be >= 0")
+            f["ranges"].fail(f"{r.size} beams of {self.angle_increment} rad span more than a "
+                             "full turn", value=f"{r.size} beams")
+        with np.errstate(invalid="ignore"):
+            neg = np.flatnonzero(r < 0)
+        if neg.size:
+            i = int(neg[0])
+            Field(r[i], ("ranges", i), f.doc).fail("negative range: ranges must be >= 0")
         r.setflags(write=False)
         object.__setattr__(self, "ranges", r)
         if self.intensities is not None:
-            it = np.asarray(self.intensities, dtype=float)
+            try:
+                it = np.array(self.intensities, dtype=float)
+            except (TypeError, ValueError, OverflowError):
+                f["intensities"].fail("must be an array of numbers",
+                                      value=type(self.intensities))
             if it.shape != r.shape:
-                raise InvalidScanError(
-                    f"intensities has {it.size} values but ranges has {r.size}")
+                f["intensities"].fail(f"intensities has {it.size} values but ranges has "
+                                      f"{r.size}", value=f"shape {it.shape}")
+            if not np.all(np.isfinite(it)):
+                i = int(np.flatnonzero(~np.isfinite(it))[0])
+                Field(it[i], ("intensities", i), f.doc).fail("must be a finite number")
+            it.setflags(write=False)
             object.__setattr__(self, "intensities", it)
 
     # ---------------------------------------------------------------- geometry -------------
@@ -133,39 +162,32 @@ class LaserScan:
         return d
 
     @staticmethod
-    def from_dict(d: dict, where: str = "scan") -> LaserScan:
-        if not isinstance(d, dict):
-            raise InvalidScanError(f"{where}: a scan must be a JSON object")
-        missing = [k for k in REQUIRED if k not in d]
-        if missing:
-            raise InvalidScanError(f"{where}: missing field(s) {', '.join(missing)}")
-        raw = d["ranges"]
-        if not isinstance(raw, list):
-            raise InvalidScanError(f"{where}: ranges must be a list")
-        bad = [i for i, v in enumerate(raw)
-               if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)))]
-        if bad:
-            raise InvalidScanError(f"{where}: ranges[{bad[0]}] is {raw[bad[0]]!r}, not a number")
-        ranges = np.array([np.inf if v is None else v for v in raw], dtype=float)
-        try:
-            scalars = {k: float(d[k]) for k in REQUIRED[:-1]}
-        except (TypeError, ValueError) as e:
-            raise InvalidScanError(f"{where}: {e}") from e
-        inten = d.get("intensities")
-        if inten is not None:
-            if not isinstance(inten, list) or any(v is None for v in inten):
-                raise InvalidScanError(f"{where}: intensities must be a list of numbers")
-            inten = np.array(inten, dtype=float)
-        scan = LaserScan(**scalars, ranges=ranges, intensities=inten,
-                         stamp=float(d.get("stamp", 0.0)), frame_id=str(d.get("frame_id",
-                                                                               "laser")),
-                         time_increment=float(d.get("time_increment", 0.0)),
-                         scan_time=float(d.get("scan_time", 0.0)), meta=d.get("meta", {}) or {})
-        if "angle_max" in d and d["angle_max"] is not None:
-            if abs(float(d["angle_max"]) - scan.angle_max) > 0.5 * scan.angle_increment:
-                raise InvalidScanError(
-                    f"{where}: angle_max {d['angle_max']} does not match angle_min + "
-                    f"(n-1)*angle_increment = {scan.angle_max:.6f} for {scan.num_beams} ranges")
+    def from_dict(d: dict, where: str = "scan", line: int | None = None) -> LaserScan:
+        """A scan from the mapping of a scan file (``where`` names the file, ``line`` the line
+        of a ``.jsonl``); InvalidScanError naming the field, the value and the rule."""
+        f = Doc(where, InvalidScanError, line=line).root(d).mapping(REQUIRED + OPTIONAL)
+        for k in REQUIRED:
+            f[k]  # noqa: B018 - a missing field is named first
+        raw = f["ranges"].seq(min_len=1, max_len=MAX_BEAMS)
+        for b in raw:
+            if b.value is not None and (isinstance(b.value, bool)
+                                        or not isinstance(b.value, (int, float))):
+                b.fail("not a number (a range in m, or null for no return)")
+        ranges = np.array([np.inf if b.value is None else b.num(unit="m") for b in raw])
+        inten = None
+        if f.has("intensities"):
+            inten = np.array([b.num() for b in f["intensities"].seq(max_len=MAX_BEAMS)])
+        sc = {k: f.get(k, 0.0).num(**_SCALARS[k]) for k in _SCALARS if k != "range_max"}
+        sc["range_max"] = f["range_max"].num(gt=sc["range_min"], unit="m, above range_min")
+        scan = LaserScan(**sc, ranges=ranges, intensities=inten,
+                         frame_id=f.get("frame_id", "laser").str(200),
+                         meta=f.get("meta", {}).mapping().value)
+        if f.has("angle_max"):
+            a_max = f["angle_max"].num(unit="rad")
+            if abs(a_max - scan.angle_max) > 0.5 * scan.angle_increment:
+                f["angle_max"].fail(
+                    f"angle_max does not match angle_min + (n-1)*angle_increment = "
+                    f"{scan.angle_max:.6f} for {scan.num_beams} ranges")
         return scan
 
 
@@ -173,28 +195,69 @@ def _reject_constant(name: str):
     raise InvalidScanError(f"{name} is not allowed in scan files; write no-return beams as null")
 
 
-def _parse(text: str, where: str) -> dict:
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise InvalidScanError(f"the number {text[:40]} is too large (not a finite float)")
+    return v
+
+
+def _parse(text: str | bytes, where: str) -> dict:
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
     except json.JSONDecodeError as e:
         raise InvalidScanError(f"{where}: not valid JSON: {e}") from e
+    except UnicodeDecodeError as e:
+        raise InvalidScanError(f"{where}: not UTF-8 text: {e}") from e
     except InvalidScanError as e:
         raise InvalidScanError(f"{where}: {e}") from e
+    except (ValueError, RecursionError) as e:  # an integer of > 4300 digits, deep nesting
+        raise InvalidScanError(f"{where}: not a valid scan: {str(e)[:200]}") from e
 
 
-def read_scans(path: str | Path) -> Iterator[LaserScan]:
-    """Scans from a ``.json`` file (one) or a ``.jsonl`` file (one per non-empty line)."""
+def read_scans(path: str | Path, skip_bad: bool = False,
+               bad: list[InvalidScanError] | None = None) -> Iterator[LaserScan]:
+    """Scans from a ``.json`` file (one) or a ``.jsonl`` file (one per non-empty line, read line
+    by line). With ``skip_bad``, bad lines of a ``.jsonl`` are appended to ``bad`` (their errors
+    name file and line) and skipped; otherwise the first one raises."""
     path = Path(path)
+    if path.suffix != ".jsonl":
+        data = read_bounded(path, MAX_SCAN_BYTES, "scan file", InvalidScanError)
+        yield LaserScan.from_dict(_parse(data, str(path)), str(path))
+        return
     try:
-        text = path.read_text()
+        f = open(path, "rb")  # noqa: SIM115 - closed below, also when the caller stops
     except OSError as e:
-        raise InvalidScanError(f"cannot read scan file {path}: {e}") from e
-    if path.suffix == ".jsonl":
-        for n, line in enumerate(text.splitlines(), 1):
-            if line.strip():
-                yield LaserScan.from_dict(_parse(line, f"{path}:{n}"), f"{path}:{n}")
-    else:
-        yield LaserScan.from_dict(_parse(text, str(path)), str(path))
+        raise InvalidScanError(f"cannot read scan file {path}: {e.strerror or e}") from e
+    with f:
+        for n, line in enumerate(_lines(f, path), 1):
+            if not line.strip():
+                continue
+            try:
+                scan = LaserScan.from_dict(_parse(line, f"{path}:{n}"), str(path), line=n)
+            except InvalidScanError as e:
+                if not skip_bad:
+                    raise
+                if bad is not None:
+                    bad.append(e)
+                continue
+            yield scan
+
+
+def _lines(f, path: Path) -> Iterator[bytes]:
+    n = 0
+    while True:
+        try:
+            line = f.readline(MAX_SCAN_BYTES + 1)
+        except OSError as e:
+            raise InvalidScanError(f"cannot read scan file {path}: {e.strerror or e}") from e
+        n += 1
+        if not line:
+            return
+        if len(line) > MAX_SCAN_BYTES:
+            raise InvalidScanError(f"{path}:{n}: line longer than the limit of "
+                                   f"{MAX_SCAN_BYTES / MB:g} MB")
+        yield line
 
 
 def read_scan(path: str | Path) -> LaserScan:
@@ -205,6 +268,6 @@ def read_scan(path: str | Path) -> LaserScan:
 
 
 def write_scan(scan: LaserScan, path: str | Path, overwrite: bool = False) -> None:
-    """Write one scan as JSON; refuses to replace an existing file unless overwrite."""
-    refuse_overwrite(path, overwrite)
-    Path(path).write_text(json.dumps(scan.to_dict(), allow_nan=False))
+    """Write one scan as JSON (atomically); refuses to replace an existing file unless
+    overwrite."""
+    write_atomic(path, json.dumps(scan.to_dict(), allow_nan=False), overwrite)
