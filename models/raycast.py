@@ -46,12 +46,38 @@ def cast_rays(
     return r, hit
 
 
+def cast_rays_between(p_AO: np.ndarray, theta_A: np.ndarray, segments_A: np.ndarray,
+                      r_min: np.ndarray, r_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`cast_rays`, but the hit of ray i must lie in [r_min[i], r_max[i]] (m): the
+    first surface the ray meets within that interval of its range."""
+    theta = np.asarray(theta_A, dtype=float).ravel()
+    segs = np.asarray(segments_A, dtype=float).reshape(-1, 2, 2)
+    if segs.shape[0] == 0 or theta.size == 0:
+        return np.full(theta.size, np.inf), np.full(theta.size, NO_HIT, dtype=int)
+    d = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    a = segs[:, 0, :] - np.asarray(p_AO, dtype=float)
+    e = segs[:, 1, :] - segs[:, 0, :]
+    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+    ax_e = a[:, 0] * e[:, 1] - a[:, 1] * e[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ax_e[None, :] / denom
+        u = (a[None, :, 0] * d[:, None, 1] - a[None, :, 1] * d[:, None, 0]) / denom
+    lo = np.maximum(np.asarray(r_min, dtype=float), 1e-9)[:, None]
+    hi = np.asarray(r_max, dtype=float)[:, None]
+    valid = (np.abs(denom) > 1e-12) & (u >= 0.0) & (u <= 1.0) & (t >= lo) & (t <= hi)
+    t = np.where(valid, t, np.inf)
+    idx = np.argmin(t, axis=1)
+    r = t[np.arange(theta.size), idx]
+    return r, np.where(np.isfinite(r), idx, NO_HIT)
+
+
 def simulate_scan(
     spec: ScannerSpec,
     X_AL: Pose2,
     segments_A: np.ndarray,
     rng: np.random.Generator | None = None,
     noise: bool = True,
+    caster=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ranges (m) of one scan of ``spec`` at pose X_AL against segments in A, with its noise.
 
@@ -60,10 +86,15 @@ def simulate_scan(
     depth step larger than ``mixed_pixel_min_gap`` returns, with probability
     ``mixed_pixel_prob``, a range drawn uniformly between the near and far surfaces), Gaussian
     range noise plus bias, quantization, dropouts, then range limits.
+    ``caster(p, theta) -> (ranges, hit keys)`` replaces the cast against ``segments_A`` (e.g. a
+    tilted scan plane); its hit keys then play the segments' part.
     """
     theta = spec.angles() + X_AL.yaw
     p = X_AL.translation()
-    r, hit = cast_rays(p, theta, segments_A, np.inf)
+    if caster is None:
+        def caster(p_, th):
+            return cast_rays(p_, th, segments_A, np.inf)
+    r, hit = caster(p, theta)
     nz = spec.noise
     if noise and (nz.range_sigma or nz.quantization or nz.mixed_pixel_prob or nz.dropout_prob
                   or nz.range_bias):
@@ -72,8 +103,8 @@ def simulate_scan(
         r = r.copy()
         if nz.mixed_pixel_prob > 0 and spec.beam_divergence > 0:
             h = spec.beam_divergence / 2
-            rl, hl = cast_rays(p, theta - h, segments_A, np.inf)
-            rr, hr = cast_rays(p, theta + h, segments_A, np.inf)
+            rl, hl = caster(p, theta - h)
+            rr, hr = caster(p, theta + h)
             stack = np.stack([r, rl, rr])
             fin = np.isfinite(stack).all(axis=0)
             lo = np.min(stack, axis=0)

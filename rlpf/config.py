@@ -29,7 +29,7 @@ class FinderConfig:
     # Hough transform of the pixelized scan
     hough_theta_step_deg: float = 1.0  # the fit refines the yaw
     hough_min_votes: int = 5
-    hough_max_lines: int = 12
+    hough_max_lines: int = 48  # over all clusters (see lines_per_cluster)
     line_tolerance: float = 0.04  # m: points within this of a line belong to it
     segment_gap: float = 0.06  # m: a gap larger than this along a line splits segments
     min_segments: int = 2  # lines must hold at least this many segments (front blocks)
@@ -56,7 +56,18 @@ class FinderConfig:
     min_simulated_points: int = 6  # a fitted pallet seen by fewer beams is rejected
     max_sd_xy: float = 0.02  # m: a fit more uncertain than this (1 sigma) is rejected
     max_sd_yaw_deg: float = 0.75  # deg, likewise
-    max_view_angle_deg: float = 45.0  # faces seen more obliquely are rejected
+    max_view_angle_deg: float = 60.0  # a geometric sanity cap: whether an oblique face is
+    #   good enough is decided by the predicted accuracy (max_sd_xy, max_sd_yaw_deg)
+    # the scan plane is a height band (mounting, pitch and roll on an uneven floor): at range
+    # r it lies within laser_height +- (laser_height_tolerance + r sin(laser_tilt_max_deg)),
+    # and points on the outline of a board it can reach there are not pocket conflicts
+    laser_height_tolerance: float = 0.01  # m
+    laser_tilt_max_deg: float = 0.75
+    corridor_length: float = 1.0  # m in front of the entry face that must be free to dock
+    corridor_points: int = 2  # real points in the corridor (no mixed pixels) that block it
+    design_rounds: int = 2  # design estimate + pose refit rounds for a pallet family
+    # local candidate lines: per cluster of points, at most this many lines
+    lines_per_cluster: int = 6
     max_pallets: int = 4  # pallets found per scan at most
     alternative_pcp_margin: float = 0.05  # an overlapping, different candidate with a PCP of
     #   at least pcp_accept - this is a rival hypothesis: both ambiguous (see PalletFinder)

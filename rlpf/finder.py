@@ -11,26 +11,48 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from models.frames import Pose2, wrap_angle
 from models.pallet import PalletModel, load_pallet
+from models.pallet_family import find_family_face
 from models.polygons import convex_polygons_intersect
 from models.scanner import ScannerSpec, load_scanner
 from rlpf import camera_consensus
 from rlpf.config import ConfigError, FinderConfig
+from rlpf.design import Design, DesignSpace, design_marginal_covariance
 from rlpf.fit import FitResult, refine
-from rlpf.geometry import model_segments_P, point_segment_distance, segments_in_L
+from rlpf.geometry import point_segment_distance, segments_in_L
 from rlpf.laserscan import LaserScan
-from rlpf.orientations import FaceLine, find_face_lines
-from rlpf.pcp import PcpResult, free_space_conflicts, percentage_of_coupled_points
+from rlpf.orientations import FaceLine, find_face_lines_local
+from rlpf.pcp import (
+    PcpResult,
+    corridor_points,
+    free_space_conflicts,
+    percentage_of_coupled_points,
+)
 from rlpf.pixelize import PixelGrid, pixelize
 from rlpf.template import Template, make_template, match_on_line
 
-ACCEPTED, AMBIGUOUS, REJECTED = "accepted", "ambiguous", "rejected"
+
+class CandidateStatus(StrEnum):
+    """What became of a pallet hypothesis (str-valued: equal to its name in JSON)."""
+
+    ACCEPTED = "accepted"  # a pallet, dockable as far as the laser (and camera) can tell
+    AMBIGUOUS = "ambiguous"  # the camera must decide; without one, not a pallet
+    REJECTED = "rejected"
+    BLOCKED = "blocked"  # a pallet, but something stands in its approach corridor
+
+    def __str__(self) -> str:
+        return self.value
+
+
+ACCEPTED, AMBIGUOUS, REJECTED, BLOCKED = (CandidateStatus.ACCEPTED, CandidateStatus.AMBIGUOUS,
+                                          CandidateStatus.REJECTED, CandidateStatus.BLOCKED)
 
 
 def _cov_json(cov: np.ndarray | None) -> list | None:
@@ -53,6 +75,8 @@ class Candidate:
     n_simulated: int = 0
     status: str = REJECTED
     reason: str = ""
+    design: Design = ()  # the design parameters estimated within the pallet's family
+    segments: np.ndarray | None = field(default=None, repr=False)  # its block outlines in P
     fit: FitResult | None = field(default=None, repr=False)
     pcp_result: PcpResult | None = field(default=None, repr=False)
     camera: dict | None = None  # the camera consensus, when one was asked
@@ -65,6 +89,7 @@ class Candidate:
             "covariance": _cov_json(self.covariance),
             "template_score": self.template_score,
             "initial": self.X_LP_init.as_dict(), "n_simulated": self.n_simulated,
+            **({"design": dict(self.design)} if self.design else {}),
             **({"camera": self.camera} if self.camera is not None else {}),
         }
 
@@ -103,6 +128,7 @@ class FindResult:
     timing_ms: dict[str, float]
     beam_counts: dict[str, int]
     debug: dict = field(default_factory=dict, repr=False)
+    blocked: list[Detection] = field(default_factory=list)  # pallets with a blocked approach
 
     @property
     def selected(self) -> Detection | None:
@@ -111,6 +137,7 @@ class FindResult:
 
     def to_dict(self) -> dict:
         return {"detections": [d.to_dict() for d in self.detections],
+                "blocked": [d.to_dict() for d in self.blocked],
                 "candidates": [c.to_dict() for c in self.candidates],
                 "timing_ms": self.timing_ms, "beams": self.beam_counts}
 
@@ -143,7 +170,9 @@ def footprint(model: PalletModel, X_LP: Pose2) -> np.ndarray:
 class PalletFinder:
     """Find pallets of the given types in laser scans.
 
-    ``pallets``: names ('epal-800', 'epal-1200', a YAML path...) or PalletModels, several types
+    ``pallets``: names of drawings ('epal-800', a YAML path...) or of pallet families
+    ('block-1200x800-800': any 1200 x 800 block pallet from its 800 face, whose block sizes are
+    estimated per candidate, see ``rlpf.design``), PalletModels or FamilyFaces, several types
     and faces at once. ``sensor``: the ScannerSpec (or its name) whose noise sets the PCP
     coupling distance. ``select``: 'nearest', 'head-on', 'best-pcp' or a callable
     ``Detection -> sort key`` (smallest first).
@@ -154,7 +183,14 @@ class PalletFinder:
                  select: str | Callable[[Detection], float] = "nearest") -> None:
         if not pallets:
             raise ConfigError("give at least one pallet type to look for")
-        self.models = [p if isinstance(p, PalletModel) else load_pallet(p) for p in pallets]
+        z = (config or FinderConfig()).laser_height
+        self.spaces = {}
+        for p in pallets:
+            if isinstance(p, str):
+                p = find_family_face(p) or load_pallet(p)
+            space = DesignSpace.of(p, z)
+            self.spaces[space.name] = space
+        self.models = [s.nominal for s in self.spaces.values()]
         self.sensor = sensor if isinstance(sensor, ScannerSpec) else load_scanner(sensor)
         self.config = config or FinderConfig()
         if isinstance(select, str):
@@ -163,15 +199,15 @@ class PalletFinder:
                                   " or a callable")
             select = SELECTION[select]
         self.select = select
-        z = self.config.laser_height
         self.segments = {}
-        for m in self.models:
+        for name, space in self.spaces.items():
             try:
-                self.segments[m.name] = model_segments_P(m, z)
+                self.segments[name] = space.segments()
             except ValueError as e:
                 raise ConfigError(str(e)) from e
-            if len(m.front_sections(z)) < 2:
-                raise ConfigError(f"{m.name}: fewer than two front blocks at z = {z} m")
+            if len(space.nominal.front_sections(z)) < 2:
+                raise ConfigError(f"{name}: fewer than two front blocks at z = {z} m")
+        self._pockets = {n: s.pocket_widths() for n, s in self.spaces.items()}
         self._templates: dict[tuple[str, int], Template] = {}
 
     @property
@@ -185,8 +221,11 @@ class PalletFinder:
         key = (model.name, k)
         if key not in self._templates:
             thick = max(self.config.resolution, 4 * self.sensor.noise.range_sigma)
-            self._templates[key] = make_template(model, self.config.laser_height, k * step,
-                                                 self.config.resolution, thick)
+            space = self.spaces[model.name]
+            tpl = make_template(space.template_model(), self.config.laser_height, k * step,
+                                self.config.resolution, thick)
+            f = model.front_sections(self.config.laser_height)  # expected hits: the nominal's
+            self._templates[key] = replace(tpl, front_width=float(np.sum(f[:, 3] - f[:, 2])))
         return self._templates[key]
 
     # ----------------------------------------------------------------------------------------
@@ -209,6 +248,7 @@ class PalletFinder:
         available = np.ones(len(points), dtype=bool)
         candidates: list[Candidate] = []
         detections: list[Detection] = []
+        blocked: list[Detection] = []
         claimed: list[Candidate] = []  # accepted or ambiguous: their points are taken
         debug: dict = {"lines": [], "grid": None, "matches": []}
         for _ in range(cfg.max_pallets):
@@ -219,11 +259,10 @@ class PalletFinder:
             if debug["grid"] is None:
                 debug["grid"] = grid
             t = time.perf_counter()
-            lines = find_face_lines(grid, work, cfg.hough_theta_step_deg, cfg.hough_min_votes,
-                                    cfg.hough_max_lines, cfg.line_tolerance, cfg.segment_gap,
-                                    cfg.min_segments,
-                                    accept=lambda ln: any(self._opening_centres(ln, m)
-                                                          for m in self.models))
+            lines = find_face_lines_local(
+                work, cfg, self.sensor.noise.range_sigma, scan.angle_increment,
+                self._cluster_link(), self._min_front_width(),
+                accept=lambda ln: any(self._opening_centres(ln, m) for m in self.models))
             timing["hough"] += time.perf_counter() - t
             debug["lines"] += lines
             new = self._match(grid, lines, timing, debug)
@@ -252,6 +291,21 @@ class PalletFinder:
                 self._evaluate(c, ranges, angles, tree, timing)
                 fitted += c.fit is not None
                 if c.status == REJECTED:
+                    continue
+                # the same pallet by the same face fitted from another template (yaws of the
+                # templates more than duplicate_angle_deg apart, fits converged together)
+                twin = next((k for k in claimed if k.pallet == c.pallet
+                             and self._same(c.X_LP, k.X_LP, True)), None)
+                if twin is not None:
+                    c.status, c.reason = REJECTED, (
+                        f"duplicate of the {twin.status} {twin.pallet} at ({twin.X_LP.x:.3f}, "
+                        f"{twin.X_LP.y:.3f}) fitted from another template")
+                    continue
+                if c.status == BLOCKED:
+                    claimed.append(c)
+                    blocked.append(Detection(c.pallet, c.X_LP, float(c.pcp), c.covariance,
+                                             BLOCKED, c.reason))
+                    progress = True
                     continue
                 dup = next((k for k in claimed if self._overlap(c, k)
                             and not self._same_body(c, k)), None)
@@ -309,7 +363,17 @@ class PalletFinder:
         detections.sort(key=self.select)
         timing["total"] = time.perf_counter() - t_start
         return FindResult(detections, candidates, {k: 1e3 * v for k, v in timing.items()},
-                          counts, debug)
+                          counts, debug, blocked)
+
+    def _cluster_link(self) -> float:
+        """Points closer than this (m) are one cluster for the local Hough lines: a fork
+        opening (the widest of the types) plus the beam spacing must not split a face."""
+        return max(w for _, w in self._pockets.values()) + 0.1
+
+    def _min_front_width(self) -> float:
+        z = self.config.laser_height
+        return min(float(np.sum(f[:, 3] - f[:, 2])) for f in
+                   (self.spaces[n].model(()).front_sections(z) for n in self.spaces))
 
     # ----------------------------------------------------------------------------------------
     def _match(self, grid: PixelGrid, lines: list[FaceLine], timing, debug) -> list[Candidate]:
@@ -335,10 +399,10 @@ class PalletFinder:
     def _opening_centres(self, line: FaceLine, m: PalletModel) -> list[float]:
         """Positions along the line (m) of the gaps between consecutive segments that could
         be a fork opening of model m: the template is matched only around them."""
-        pockets = m.pockets(self.config.laser_height)
-        lo = 0.6 * float((pockets[:, 1] - pockets[:, 0]).min())
+        narrow, wide = self._pockets[m.name]
+        lo = 0.6 * narrow
         spacing = line.c * self._beam_spacing * 2 + 2 * self.config.line_tolerance
-        hi = float((pockets[:, 1] - pockets[:, 0]).max()) + spacing + 0.05
+        hi = wide + spacing + 0.05
         segs = line.segments
         out = []
         for (_, a1), (b0, _) in zip(segs[:-1], segs[1:], strict=True):
@@ -408,84 +472,141 @@ class PalletFinder:
                                     footprint(self._model(k.pallet), k.X_LP))
 
     def _evaluate(self, c: Candidate, ranges, angles, tree, timing) -> None:
+        """Pre-check, fit (pose and, for a family, design) and gates of one candidate."""
         cfg = self.config
-        segs = self.segments[c.pallet]
+        design = self._precheck(c, angles, tree, timing)
+        if design is None:
+            return
         t = time.perf_counter()
-        pre = percentage_of_coupled_points(segs, c.X_LP_init, angles, tree,
-                                           2 * self.coupling_distance, self.sensor.range_max,
-                                           stable_only=False)
+        fit, design = self._fit(c, design, ranges, angles)
+        timing["fit"] += time.perf_counter() - t
+        space = self.spaces[c.pallet]
+        segs = space.segments(design)
+        cov = fit.covariance
+        if space.family is not None and np.all(np.isfinite(cov)):
+            cov = design_marginal_covariance(space, design, fit.X_LP, ranges, angles,
+                                             self.sensor.noise.range_sigma,
+                                             max(3 * self.sensor.noise.range_sigma, 0.015),
+                                             np.linalg.inv(cov))
+            fit = replace(fit, covariance=cov)
+        c.fit, c.X_LP, c.covariance, c.design, c.segments = (fit, fit.X_LP, cov, design, segs)
+        t = time.perf_counter()
+        pr = percentage_of_coupled_points(segs, fit.X_LP, angles, tree, self.coupling_distance,
+                                          self.sensor.range_max)
+        m = space.model(design)
+        free = ~self._mixed
+        band = (cfg.laser_height - cfg.laser_height_tolerance,
+                cfg.laser_height + cfg.laser_height_tolerance,
+                np.sin(np.radians(cfg.laser_tilt_max_deg)))
+        conflict, on_boards = free_space_conflicts(segs, fit.X_LP, self._points, m, band,
+                                                   self.coupling_distance)
+        conflicts, n_boards = int((conflict & free).sum()), int((on_boards & free).sum())
+        in_corridor = int((corridor_points(fit.X_LP, self._points, m, cfg.corridor_length,
+                                           2 * self.coupling_distance) & free).sum())
+        timing["pcp"] += time.perf_counter() - t
+        pr = replace(pr, n_conflicts=conflicts)
+        c.pcp_result, c.pcp, c.n_simulated = pr, pr.pcp, pr.n_simulated
+        c.status, c.reason = self._gate(c, fit, pr)
+        if c.status == ACCEPTED and n_boards > max(cfg.max_conflicts,
+                                                   int(cfg.max_conflict_fraction * pr.n_simulated)):
+            c.status, c.reason = AMBIGUOUS, (
+                f"{n_boards} scan points where only a grazed bottom board (a low scan plane) "
+                "or blocks deeper than a pallet's explain them; needs the camera consensus")
+        if c.status in (ACCEPTED, AMBIGUOUS) and in_corridor >= cfg.corridor_points:
+            c.status, c.reason = BLOCKED, (
+                f"{in_corridor} scan points in the approach corridor (within "
+                f"{cfg.corridor_length:.1f} m in front of the entry face): not dockable; "
+                f"was: {c.reason}")
+
+    def _precheck(self, c: Candidate, angles, tree, timing) -> Design | None:
+        """PCP at the template pose (twice the coupling distance, every simulated point) of
+        the best of the first-look designs; None (and c rejected) if it is too low."""
+        cfg = self.config
+        space = self.spaces[c.pallet]
+        t = time.perf_counter()
+        best, pre = (), None
+        for d in space.first_looks():
+            r = percentage_of_coupled_points(space.segments(d), c.X_LP_init, angles, tree,
+                                             2 * self.coupling_distance, self.sensor.range_max,
+                                             stable_only=False)
+            if pre is None or r.pcp > pre.pcp + 1e-9:
+                best, pre = d, r
         timing["pcp"] += time.perf_counter() - t
         if pre.n_simulated < cfg.min_simulated_points:
             c.pcp, c.n_simulated = pre.pcp, pre.n_simulated
             c.status, c.reason = REJECTED, (f"only {pre.n_simulated} beams would hit the "
                                             f"pallet (< {cfg.min_simulated_points}), not fitted")
-            return
+            return None
         if pre.pcp < cfg.pcp_precheck:
             c.pcp, c.n_simulated = pre.pcp, pre.n_simulated
             c.status, c.reason = REJECTED, (f"template candidate explains only "
                                             f"{100 * pre.pcp:.0f}% of its simulated points "
                                             f"(< {100 * cfg.pcp_precheck:.0f}%), not fitted")
-            return
-        t = time.perf_counter()
-        fit = refine(segs, ranges, angles, c.X_LP_init, self.sensor.noise.range_sigma,
-                     coarse_scales=cfg.fit_coarse_scales,
-                     final_scale=max(3 * self.sensor.noise.range_sigma, 0.015),
+            return None
+        return best
+
+    def _fit(self, c: Candidate, design: Design, ranges, angles) -> tuple[FitResult, Design]:
+        """Direct-search fit of the pose; for a family, the design estimated at the fitted
+        pose and the pose refitted with it (rlpf.design)."""
+        cfg = self.config
+        space = self.spaces[c.pallet]
+        sigma = self.sensor.noise.range_sigma
+        scale = max(3 * sigma, 0.015)
+        fit = refine(space.segments(design), ranges, angles, c.X_LP_init, sigma,
+                     coarse_scales=cfg.fit_coarse_scales, final_scale=scale,
                      max_evals=cfg.fit_max_evals)
-        timing["fit"] += time.perf_counter() - t
-        c.fit, c.X_LP, c.covariance = fit, fit.X_LP, fit.covariance
+        if space.family is None:
+            return fit, design
+        for _ in range(cfg.design_rounds):
+            new, _ = space.estimate(fit.X_LP, design, ranges, angles, scale)
+            if new == design:
+                break
+            design = new
+            fit = refine(space.segments(design), ranges, angles, fit.X_LP, sigma,
+                         coarse_scales=(), final_scale=scale, max_evals=cfg.fit_max_evals)
+        return fit, design
+
+    def _gate(self, c: Candidate, fit: FitResult, pr: PcpResult) -> tuple[CandidateStatus, str]:
+        """The laser gates in order: status and reason of a fitted candidate."""
+        cfg = self.config
         moved = np.hypot(fit.X_LP.x - c.X_LP_init.x, fit.X_LP.y - c.X_LP_init.y)
         turned = abs(float(wrap_angle(fit.X_LP.yaw - c.X_LP_init.yaw)))
-        t = time.perf_counter()
-        pr = percentage_of_coupled_points(segs, fit.X_LP, angles, tree, self.coupling_distance,
-                                          self.sensor.range_max)
-        timing["pcp"] += time.perf_counter() - t
-        m = self._model(c.pallet)
-        conflicts = int((free_space_conflicts(segs, fit.X_LP, self._points, m.length, m.width,
-                                              self.coupling_distance) & ~self._mixed).sum())
-        timing["pcp"] += time.perf_counter() - t
-        pr = PcpResult(pr.pcp, pr.n_simulated, pr.n_coupled, pr.simulated_points, pr.coupled,
-                       conflicts, pr.n_depth)
-        c.pcp_result, c.pcp, c.n_simulated = pr, pr.pcp, pr.n_simulated
         view = abs(float(wrap_angle(fit.X_LP.yaw - np.arctan2(fit.X_LP.y, fit.X_LP.x))))
-        sd = np.sqrt(np.clip(np.diag(fit.covariance), 0.0, None))
+        var = np.diag(fit.covariance)
+        sd = np.sqrt(np.where(var >= 0.0, var, np.nan))  # a negative variance: not a pose
         max_conflicts = max(cfg.max_conflicts, int(cfg.max_conflict_fraction * pr.n_simulated))
         if pr.n_simulated < cfg.min_simulated_points:
-            c.status, c.reason = REJECTED, (f"only {pr.n_simulated} beams would hit the fitted "
-                                            f"pallet (< {cfg.min_simulated_points})")
-        elif view > np.radians(cfg.max_view_angle_deg):
-            c.status, c.reason = REJECTED, (f"entry face seen {np.degrees(view):.0f} deg off the "
-                                            f"line of sight (> {cfg.max_view_angle_deg:.0f})")
-        elif moved > 0.3 or turned > np.radians(15):
-            c.status, c.reason = REJECTED, (f"fit left the candidate ({moved:.2f} m, "
-                                            f"{np.degrees(turned):.1f} deg)")
-        elif fit.n_inliers < 4:
-            c.status, c.reason = REJECTED, "fit has fewer than 4 inlier beams"
-        elif not np.all(np.isfinite(sd)) or sd[0] > cfg.max_sd_xy or sd[1] > cfg.max_sd_xy or (
+            return REJECTED, (f"only {pr.n_simulated} beams would hit the fitted pallet "
+                              f"(< {cfg.min_simulated_points})")
+        if view > np.radians(cfg.max_view_angle_deg):
+            return REJECTED, (f"entry face seen {np.degrees(view):.0f} deg off the line of "
+                              f"sight (> {cfg.max_view_angle_deg:.0f})")
+        if moved > 0.3 or turned > np.radians(15):
+            return REJECTED, (f"fit left the candidate ({moved:.2f} m, "
+                              f"{np.degrees(turned):.1f} deg)")
+        if fit.n_inliers < 4:
+            return REJECTED, "fit has fewer than 4 inlier beams"
+        if not np.all(np.isfinite(sd)) or sd[0] > cfg.max_sd_xy or sd[1] > cfg.max_sd_xy or (
                 sd[2] > np.radians(cfg.max_sd_yaw_deg)):
-            c.status, c.reason = REJECTED, (
+            return REJECTED, (
                 f"pose too uncertain: sd {1e3 * sd[0]:.0f} mm, {1e3 * sd[1]:.0f} mm, "
                 f"{np.degrees(sd[2]):.2f} deg (limits {1e3 * cfg.max_sd_xy:.0f} mm, "
                 f"{cfg.max_sd_yaw_deg} deg)")
-        elif conflicts > max_conflicts:
-            c.status, c.reason = REJECTED, (f"{conflicts} scan points inside the pallet where its "
-                                            "pockets must be free (PCP "
-                                            f"{100 * pr.pcp:.0f}%)")
-        elif pr.pcp >= cfg.pcp_accept and pr.n_depth < cfg.min_depth_points:
-            c.status, c.reason = AMBIGUOUS, (
+        if pr.n_conflicts > max_conflicts:
+            return REJECTED, (f"{pr.n_conflicts} scan points inside the pallet where its "
+                              f"pockets must be free (PCP {100 * pr.pcp:.0f}%)")
+        if pr.pcp >= cfg.pcp_accept and pr.n_depth < cfg.min_depth_points:
+            return AMBIGUOUS, (
                 f"PCP {100 * pr.pcp:.0f}% but only {pr.n_depth} point(s) behind the entry face: "
                 "a 2D laser cannot tell a pallet seen head-on from block-like objects; "
                 "needs the camera consensus")
-        elif pr.pcp >= cfg.pcp_accept:
-            c.status, c.reason = ACCEPTED, (f"PCP {100 * pr.pcp:.0f}% >= "
-                                            f"{100 * cfg.pcp_accept:.0f}% with {pr.n_depth} "
-                                            "points behind the entry face")
-        elif pr.pcp >= cfg.pcp_ambiguous:
-            c.status, c.reason = AMBIGUOUS, (
-                f"PCP {100 * pr.pcp:.0f}% in [{100 * cfg.pcp_ambiguous:.0f}, "
-                f"{100 * cfg.pcp_accept:.0f})%: needs the camera consensus")
-        else:
-            c.status = REJECTED
-            c.reason = f"PCP {100 * pr.pcp:.0f}% < {100 * cfg.pcp_ambiguous:.0f}%"
+        if pr.pcp >= cfg.pcp_accept:
+            return ACCEPTED, (f"PCP {100 * pr.pcp:.0f}% >= {100 * cfg.pcp_accept:.0f}% with "
+                              f"{pr.n_depth} points behind the entry face")
+        if pr.pcp >= cfg.pcp_ambiguous:
+            return AMBIGUOUS, (f"PCP {100 * pr.pcp:.0f}% in [{100 * cfg.pcp_ambiguous:.0f}, "
+                               f"{100 * cfg.pcp_accept:.0f})%: needs the camera consensus")
+        return REJECTED, f"PCP {100 * pr.pcp:.0f}% < {100 * cfg.pcp_ambiguous:.0f}%"
 
     def _model(self, name: str) -> PalletModel:
         return next(m for m in self.models if m.name == name)
@@ -522,7 +643,8 @@ class PalletFinder:
         """Points that belong to a fitted pallet: near its block outlines or inside it."""
         if len(points) == 0:
             return np.zeros(0, dtype=bool)
-        segs = segments_in_L(self.segments[c.pallet], c.X_LP)
+        segs = segments_in_L(c.segments if c.segments is not None
+                             else self.segments[c.pallet], c.X_LP)
         near = point_segment_distance(points, segs) < 2 * self.coupling_distance
         m = next(m for m in self.models if m.name == c.pallet)
         p_P = c.X_LP.inverse() @ points

@@ -10,8 +10,15 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
-from rlpf.pixelize import PixelGrid
+from rlpf.pixelize import PixelGrid, pixelize
+
+HOUGH_RHO_SIGMAS = 2.5  # accumulator distance bin >= this many range sigmas (noise spread)
+EXPECTED_VOTE_SHARE = 0.4  # a face line needs this share of the points a face would give
+MIN_VOTES = 3  # ... and never fewer votes than this
 
 
 @dataclass(frozen=True)
@@ -52,11 +59,12 @@ def split_segments(t: np.ndarray, gap: float, min_points: int = 2
 def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float = 0.5,
                     min_votes: int = 5, max_lines: int = 16, tolerance: float = 0.04,
                     gap: float = 0.06, min_segments: int = 2,
-                    accept=None) -> list[FaceLine]:
+                    accept=None, rho_step: float = 1.0) -> list[FaceLine]:
     """Lines of the Hough transform that hold at least ``min_segments`` segments of points
     (strongest first, at most ``max_lines``, each sharing at most half its points with a
-    stronger one); ``accept(line) -> bool`` can filter them further before they count."""
-    lines = cv2.HoughLinesWithAccumulator(grid.image, 1.0, np.radians(theta_step_deg),
+    stronger one); ``accept(line) -> bool`` can filter them further before they count.
+    ``rho_step``: the accumulator's distance resolution in pixels."""
+    lines = cv2.HoughLinesWithAccumulator(grid.image, rho_step, np.radians(theta_step_deg),
                                           min_votes)
     if lines is None:
         return []
@@ -118,3 +126,46 @@ def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float =
         if len(kept) >= max_lines:
             break
     return kept
+
+
+def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spacing: float,
+                          link: float, min_front_width: float, accept=None) -> list[FaceLine]:
+    """Candidate lines generated per cluster of points, not ranked globally (a pallet's face
+    must not lose to the walls and the clutter of a warehouse).
+
+    Points closer than ``link`` (m) form one cluster (scipy's cKDTree and connected
+    components), nearest clusters first. Each is pixelized on its own and Hough-transformed
+    with a distance bin of at least ``HOUGH_RHO_SIGMAS`` range sigmas (the noise must not
+    spread a face over several bins) and a vote threshold from the beam spacing at its range:
+    ``EXPECTED_VOTE_SHARE`` of the points a face of ``min_front_width`` (m) seen head-on gives
+    (at least ``MIN_VOTES``, at most ``cfg.hough_min_votes``). At most ``cfg.lines_per_cluster``
+    lines per cluster and ``cfg.hough_max_lines`` in all. ``cfg``: a FinderConfig."""
+    n = len(points)
+    if n < 2 * cfg.min_segments:
+        return []
+    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    dist = np.hypot(points[:, 0], points[:, 1])
+    res = cfg.resolution
+    clusters = [np.flatnonzero(labels == k) for k in np.unique(labels)]
+    clusters = [c for c in clusters if len(c) >= 2 * cfg.min_segments]
+    clusters.sort(key=lambda c: (float(dist[c].min()), int(c[0])))
+    out: list[FaceLine] = []
+    rho = max(1.0, HOUGH_RHO_SIGMAS * range_sigma / res)
+    for idx in clusters:
+        pc = points[idx]
+        spacing = max(float(np.median(dist[idx])) * beam_spacing, res)
+        votes = int(np.clip(EXPECTED_VOTE_SHARE * min_front_width / spacing, MIN_VOTES,
+                            cfg.hough_min_votes))
+        lo, hi = pc.min(axis=0) - 3 * res, pc.max(axis=0) + 3 * res
+        grid, _ = pixelize(pc, res, (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1])))
+        lines = find_face_lines(grid, pc, cfg.hough_theta_step_deg, votes, cfg.lines_per_cluster,
+                                cfg.line_tolerance, cfg.segment_gap, cfg.min_segments, accept,
+                                rho_step=rho)
+        for ln in lines:
+            out.append(FaceLine(ln.normal_angle, ln.c, ln.votes, idx[ln.point_indices],
+                                ln.segments))
+        if len(out) >= cfg.hough_max_lines:
+            break
+    return out[:cfg.hough_max_lines]

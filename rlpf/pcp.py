@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from models.frames import Pose2
+from models.pallet import PalletModel, rectangles_to_segments
 from rlpf.geometry import point_segment_distance, predicted_ranges, sector, segments_in_L
 
 
@@ -65,19 +66,54 @@ def percentage_of_coupled_points(segments_P: np.ndarray, X_LP: Pose2, angles: np
 
 
 def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarray,
-                         length: float, width: float, distance: float) -> np.ndarray:
-    """Mask of the real points that contradict a pallet at X_LP: inside its footprint
-    (0 < x_P < length, |y_P| < width / 2, shrunk by ``distance``) and farther than
-    ``distance`` from every block outline, i.e. in the fork pockets or between blocks, which
-    a pallet leaves empty. The PCP only asks whether the model's points are in the scan; this
-    asks whether the scan has points where the model has none."""
+                         model: PalletModel, band: tuple[float, float, float],
+                         distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the real points that contradict a pallet ``model`` at X_LP, and of those
+    that only a grazed board explains.
+
+    Contradicting: inside its footprint from the entry-face plane on (0 < x_P < length -
+    distance, |y_P| < width / 2 - distance) and farther than ``distance`` from every block
+    outline, i.e. in the fork pockets or between blocks, which a pallet leaves empty. The scan
+    plane is a height band: at range r it may be as low as ``band[0] - r * band[2]`` and as
+    high as ``band[1] + r * band[2]`` (m; band[2] = sin of the largest tilt), and a point within
+    ``distance`` of the outline of a board that the band reaches there may be a board hit: it is
+    not a conflict but lands in the second mask (it is just as well explained by blocks deeper
+    than a pallet's: evidence for neither)."""
+    n = len(points_L)
+    if n == 0:
+        return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
+    p_P = X_LP.inverse() @ points_L
+    inside = (p_P[:, 0] > 0.0) & (p_P[:, 0] < model.length - distance) & (
+        np.abs(p_P[:, 1]) < model.width / 2 - distance)
+    out, boards = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    if not inside.any():
+        return out, boards
+    idx = np.flatnonzero(inside)
+    far = point_segment_distance(points_L[idx], segments_in_L(segments_P, X_LP)) > distance
+    idx = idx[far]
+    r = np.hypot(points_L[idx, 0], points_L[idx, 1])
+    z_lo, z_hi = band[0] - r * band[2], band[1] + r * band[2]
+    on_board = np.zeros(len(idx), dtype=bool)
+    for b in model.boxes:
+        if b.kind != "board":
+            continue
+        reach = (b.z[0] <= z_hi) & (b.z[1] >= z_lo)
+        if not reach.any():
+            continue
+        d = point_segment_distance(p_P[idx], rectangles_to_segments([[*b.x, *b.y]]))
+        on_board |= reach & (d <= distance)
+    out[idx[~on_board]] = True
+    boards[idx[on_board]] = True
+    return out, boards
+
+
+def corridor_points(X_LP: Pose2, points_L: np.ndarray, model: PalletModel, length: float,
+                    distance: float) -> np.ndarray:
+    """Mask of the real points in the approach corridor of a pallet at X_LP: in front of its
+    entry face (-length < x_P < -distance) and within its face width (|y_P| < width / 2):
+    where the forks and the truck must pass to dock."""
     if len(points_L) == 0:
         return np.zeros(0, dtype=bool)
     p_P = X_LP.inverse() @ points_L
-    inside = (p_P[:, 0] > distance) & (p_P[:, 0] < length - distance) & (
-        np.abs(p_P[:, 1]) < width / 2 - distance)
-    out = np.zeros(len(points_L), dtype=bool)
-    if inside.any():
-        d = point_segment_distance(points_L[inside], segments_in_L(segments_P, X_LP))
-        out[np.flatnonzero(inside)[d > distance]] = True
-    return out
+    return (p_P[:, 0] > -length) & (p_P[:, 0] < -distance) & (
+        np.abs(p_P[:, 1]) < model.width / 2)

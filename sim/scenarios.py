@@ -253,6 +253,12 @@ def _laboratory(rng, p) -> Scene:
     return Scene("", [pal], obs)
 
 
+def _as_built(rng, p) -> Scene:
+    from sim.as_built import as_built  # the world as built: pallet families, tilted plane
+
+    return as_built(rng, p)
+
+
 def _empty(rng, p) -> Scene:
     obs = [_back_wall(float(rng.uniform(4.0, 7.0)))]
     obs += _clutter(rng, int(p.get("clutter", 4)), [], (1.0, 5.0, -4.0, 4.0))
@@ -262,6 +268,7 @@ def _empty(rng, p) -> Scene:
 CLASSES: dict[str, Callable[[np.random.Generator, dict], Scene]] = {
     "single": _single, "two": _two, "disturber": _disturber, "fallen": _fallen,
     "industrial": _industrial, "laboratory": _laboratory, "empty": _empty,
+    "as-built": _as_built,
 }
 
 CATALOGUE: dict[str, ScenarioSpec] = {s.name: s for s in [
