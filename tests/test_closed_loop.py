@@ -9,7 +9,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from docking.dynamics import DELTA, NX, PSI, R, U, V, X, Y
-from docking.profile import read_profile
 from models.errors import OutputExistsError, RlpfDockError
 from models.frames import Pose2
 from models.polygons import convex_polygons_intersect as convex_intersect
@@ -132,14 +131,38 @@ def test_filter_fuses_and_gates_outliers():
     sd0 = f.est.sd()[0]
     f.predict(10.0)
     assert f.est.sd()[0] > sd0
-    # the track re-starts after reinit_after consistent rejections
-    f2 = PalletPoseFilter(Pose2(*true), FilterConfig(prior_sd_xy=0.01, prior_sd_yaw=0.01,
-                                                      reinit_after=3))
-    moved = true + np.array([1.0, 0.0, 0.0])
+    # the track re-starts after reinit_after consistent rejections, but only on detections
+    # inside the target's prior gate (never on a neighbour seen better)
+    cfg = FilterConfig(prior_sd_xy=0.3, prior_sd_yaw=0.1, reinit_after=3)
+    f2 = PalletPoseFilter(Pose2(*true), cfg)
+    f2.est.mean, f2.est.cov = true + np.array([0.5, 0.0, 0.0]), np.eye(3) * 1e-6  # wrong lock
+    neighbour = true + np.array([0.0, 1.5, 0.0])  # 5 prior sigmas away
+    for k in range(5):
+        assert not f2.update(neighbour, R, float(k))
+    assert f2.est.reinits == 0
+    near_prior = true + np.array([0.05, 0.0, 0.0])
     for k in range(3):
-        f2.update(moved, R, float(k))
-    assert f2.reinits == 1
-    np.testing.assert_allclose(f2.est.mean, moved)
+        f2.update(near_prior, R, 5.0 + k)
+    assert f2.est.reinits == 1
+    np.testing.assert_allclose(f2.est.mean, near_prior)
+
+
+def test_filter_association_refuses_ambiguous_scans():
+    """Of a scan's detections the nearest to the track is fused only when the next one in
+    the gate is ambiguity_ratio times farther; else nothing is fused and it is counted."""
+    true = np.array([3.0, 0.2, 0.1])
+    R = np.diag([0.005 ** 2, 0.005 ** 2, 0.003 ** 2])
+    f = PalletPoseFilter(Pose2(*true), FilterConfig(prior_sd_xy=0.3, prior_sd_yaw=0.1))
+    target, neighbour = true + np.array([0.05, 0.02, 0.0]), true + np.array([0.0, 1.0, 0.0])
+    f.step([(neighbour, R, 1.0), (target, R, 1.0)], 0.1)  # neighbour 3.3 sigma: clear
+    assert f.est.n_used == 1 and f.est.ambiguous_in_row == 0
+    np.testing.assert_allclose(f.est.mean[:2], target[:2], atol=0.01)
+    g = PalletPoseFilter(Pose2(*true), FilterConfig(prior_sd_xy=0.6, prior_sd_yaw=0.2))
+    twin = true + np.array([0.0, -0.3, 0.0])  # both within half a sigma of the prior
+    for k in range(3):
+        g.step([(true, R, 1.0), (twin, R, 1.0)], 0.1 * k)
+    assert g.est.n_used == 0 and g.est.ambiguous_in_row == 3 and g.est.n_ambiguous == 3
+    np.testing.assert_allclose(g.est.mean, true)  # the prior, untouched
 
 
 def test_filter_follows_the_odometry_yaw_drift():
@@ -188,7 +211,7 @@ class FlakyPlanner(DockingPlanner):
             time_limit = 10.0  # machine's speed; it reports the injected time
         res = super().plan(z0, X_OP, warm, time_limit)
         if self.solve_time is not None:
-            res.solve_time = res.cpu_time = self.solve_time
+            res.solve_time = res.cpu_time = res.model_time = self.solve_time
         return res
 
 
@@ -278,14 +301,16 @@ class TimeLimitedPlanner(FlakyPlanner):
         if self.time_limited and warm:
             self.calls = getattr(self, "calls", 0) + 1
             return PlanResult(False, "iteration_limit", "interior point did not converge: "
-                              "time limit of 0.090 s reached", 0.09, warm=True, cpu_time=0.09)
+                              "time limit of 0.090 s reached", 0.09, warm=True, cpu_time=0.09,
+                              deterministic=False, time_limited=True)
         return super().plan(z0, X_OP, warm, time_limit)
 
 
 def test_controller_drives_on_while_a_time_limited_solve_is_resumed(spec, params):
     """A warm re-solve stopped by its time limit is resumed by the next one: the running plan
-    is driven on at full speed for up to max_pending periods, then it is a failure (slowed)."""
-    cfg = ControllerConfig(max_pending=3)
+    is driven on at full speed for up to max_pending periods, then it is a failure (slowed).
+    (The realtime budget only: with the deterministic one a re-solve has an iteration cap.)"""
+    cfg = ControllerConfig(max_pending=3, budget="realtime")
     planner = TimeLimitedPlanner(spec, params, cfg)
     planner.solve_time = 0.05
     ctl, ctx, sim, st = _started(spec, params, planner, cfg)
@@ -552,12 +577,14 @@ def test_backoff_reverses_along_the_pocket_axis_until_reachable(spec, params):
     sim.AdvanceTo(0.41)
     st = _status(ctl, ctx)
     assert st.phase == "stop" and "engagement reachable" in st.events[-1][1]
-    # the OCP still fails from there: no second back-off (max_backoffs = 1), it gives up
+    # the OCP still fails from there: no second back-off (max_backoffs = 1), it refuses
     ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=x_far))
     _set_status(ctl, ctx, must_backoff=True)
     sim.AdvanceTo(0.61)
     st = _status(ctl, ctx)
-    assert st.gave_up and st.phase == "stop" and "giving up" in st.cause()
+    assert st.gave_up and st.phase == "refused" and "giving up" in st.cause()
+    assert st.refusal == "no_safe_approach"
+    assert ctl.GetOutputPort("command").Eval(ctx)[1] <= 0.0  # braking, held
 
 
 # ---------------------------------------------------------------------------------- outcome
@@ -613,12 +640,21 @@ def test_diagram_docks_a_short_scenario(spec, tmp_path):
     assert abs(res.outcome.lateral_error) < 0.01
     assert abs(np.degrees(res.outcome.heading_error)) < 0.5
     assert s["replans"] >= 3 and s["detections_used"] >= 10
-    from sim.closed_loop.export import write_executed_profile
+    assert s["verdict"] == "DOCKED" and s["line"].startswith("DOCKED")
+    assert s["plans"]["first"]["ok"] and s["plans"]["moving"] >= 2
+    from sim.closed_loop.export import read_run, write_run
 
-    csv_path, meta_path = write_executed_profile(res, tmp_path / "steer.csv")
-    cols, meta = read_profile(csv_path)
-    assert {"t", "delta", "v_delta", "u", "plan_id"} <= set(cols)
-    assert meta["summary"]["success"] and cols["plan_id"].max() >= 1
+    csv_path, meta_path = write_run(res, loop, tmp_path / "steer.csv")
+    cols, meta = read_run(csv_path)
+    assert {"t", "delta", "v_delta", "u", "plan_id", "delta_meas", "u_meas"} <= set(cols)
+    assert meta["outcome"]["verdict"] == "DOCKED" and cols["plan_id"].max() >= 1
+    assert cols["plan_id"].dtype.kind == "i" and set(cols["phase"]) <= set(range(6))
+    kinds = {c["name"]: c["kind"] for c in meta["columns"]}
+    assert kinds["delta"] == "setpoint" and kinds["delta_meas"] == "measured"
+    assert kinds["x"] == "estimate" and meta["codes"]["phase"]["4"] == "done"
+    assert meta["frames"]["start_X_OV"]["x"] == pytest.approx(sc.X_WV0.x)
+    assert "rear-wheel centre" in meta["reference_point"]
+    assert "NaN" not in meta_path.read_text() and "machine" not in meta["outcome"]
 
 
 # ---------------------------------------------------------------------------------- camera

@@ -62,6 +62,10 @@ def read_controls(meshcat, cfg):
     if kw["w_time"] == 0 and kw["w_dist"] == 0:
         kw["w_time"] = 0.05
     ov = {key: float(meshcat.GetSliderValue(name)) for name, key, *_ in VEHICLE_SLIDERS}
+    # the solve budget follows the re-plan period (the warm limit leaves the checks' time)
+    period = 1.0 / kw["replan_rate_hz"]
+    kw["solve_budget"] = min(cfg.solve_budget, period)
+    kw["warm_time_limit"] = min(cfg.warm_time_limit, period - cfg.plan_check_time)
     return cfg.replace(**kw), ov
 
 

@@ -1,11 +1,25 @@
-"""Settings of the closed loop: controller, odometry, filter and run; controller config YAML.
+"""Settings of the closed loop: controller, odometry, filter and run; the config YAML.
 
-All values are SI: m, s, rad (degrees only where a name says ``_deg``).
+All values are SI: m, s, rad (degrees only where a name says ``_deg``). One YAML file (or
+text) holds the sections of :class:`ClosedLoopConfig` (``controller``, ``odometry``,
+``filter``, ``vehicle_overrides``), read with Drake's typed loader
+(``pydrake.common.yaml.yaml_load_typed``: an int field refuses 2.7, a bool field refuses
+"no" in quotes, unknown keys are errors) and checked by :meth:`ClosedLoopConfig.validate`,
+the one place of the cross-field rules.
+
+Solve budgets (``ControllerConfig.budget``): ``iterations`` (default, deterministic) limits the
+interior point by iteration counts and judges a solve by its modelled compute time,
+``iteration_time`` s per interior-point iteration (+ ``nlp_fallback_time`` for a SNOPT
+fallback at standstill), so that a scenario and seed give the same run on any machine;
+``realtime`` limits and judges by this process's CPU time (timing studies; runs then depend
+on the machine's load).
 """
 
-from __future__ import annotations
-
+# (no ``from __future__ import annotations``: Drake's typed YAML loader reads the field
+# types of these dataclasses at run time)
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -14,11 +28,18 @@ import yaml
 from models.errors import RlpfDockError, refuse_overwrite
 
 
+class SolveBudget(StrEnum):
+    """How solver time is limited and judged."""
+
+    ITERATIONS = "iterations"  # iteration counts, modelled time: deterministic
+    REALTIME = "realtime"  # CPU time of this process: depends on the machine
+
+
 class ClosedLoopConfigError(RlpfDockError, ValueError):
     """A malformed controller config file or an out-of-range closed-loop setting."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class ControllerConfig:
     """The receding-horizon docking controller (what ``tune`` saves, ``simulate`` reads)."""
 
@@ -33,6 +54,11 @@ class ControllerConfig:
     # the heading error at insertion stayed above 0.5 deg; with 1.0 m the re-plans near the
     # plan's end failed more often)
     solver: str = "snopt"
+    budget: str = "iterations"  # SolveBudget: "iterations" (deterministic) or "realtime"
+    iteration_time: float = 0.003  # s, modelled compute time of one interior-point iteration
+    # at N = 30 on one core (measured median ~2.5-3.5 ms: docking/ipm.py; issue 12's bench)
+    nlp_fallback_time: float = 2.0  # s, modelled time of a SNOPT fallback at standstill
+    # (SNOPT reports no iteration count to the planner; its cold limit)
     warm_time_limit: float = 0.09  # s (CPU), solver time limit of a warm re-solve (one
     # re-plan period with room for the plan checks; a re-solve stopped by it is resumed by
     # the next one, up to max_pending times)
@@ -93,10 +119,13 @@ class ControllerConfig:
     backoff_k_lat: float = 4.0  # 1/m^2, reversing along the pocket axis: lateral gain
     backoff_k_head: float = 4.0  # 1/m, heading gain
     backoff_speed: float = 0.25  # m/s
-    max_backoffs: int = 3  # back-offs before the controller gives up (stops, aborts)
+    max_backoffs: int = 3  # back-offs before the controller refuses (no safe approach)
+    refuse_after: float = 12.0  # s stopped at rest without a way on: refuse (the stop's why)
+    ambiguous_stop: int = 5  # scans in a row with two detections equally likely the target
+    # (filter.ambiguity_ratio): stop; refused when it does not clear
     timeout: float = 60.0  # s of simulated time before the run is aborted
 
-    def validate(self) -> ControllerConfig:
+    def validate(self) -> "ControllerConfig":
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, (int, float)) and (not np.isfinite(v) or v < 0):
@@ -115,17 +144,35 @@ class ControllerConfig:
             raise ClosedLoopConfigError("insert_steer_omega must be > 0")
         if not 0.0 < self.slow_factor < 1.0:
             raise ClosedLoopConfigError("slow_factor must be in (0, 1)")
+        if self.budget not in tuple(SolveBudget):
+            raise ClosedLoopConfigError(f"controller budget must be one of "
+                                        f"{', '.join(SolveBudget)}: {self.budget!r}")
+        if self.iteration_time <= 0.0:
+            raise ClosedLoopConfigError("controller iteration_time must be > 0")
+        period = self.replan_period
+        if self.warm_time_limit + self.plan_check_time > period + 1e-9:
+            raise ClosedLoopConfigError(
+                f"controller warm_time_limit + plan_check_time ({self.warm_time_limit:g} + "
+                f"{self.plan_check_time:g} s) must fit in the re-plan period ({period:g} s)")
         return self
 
     @property
     def replan_period(self) -> float:
         return 1.0 / self.replan_rate_hz
 
-    def replace(self, **kw) -> ControllerConfig:
+    @property
+    def deterministic(self) -> bool:
+        return self.budget == SolveBudget.ITERATIONS
+
+    def iterations_for(self, seconds: float) -> int:
+        """Interior-point iterations that fit in ``seconds`` of modelled compute time."""
+        return max(1, int(math.floor(seconds / self.iteration_time + 1e-9)))
+
+    def replace(self, **kw) -> "ControllerConfig":
         return replace(self, **kw).validate()
 
 
-@dataclass(frozen=True)
+@dataclass
 class OdometryConfig:
     """Wheel-speed and gyro odometry with drift (the controller's state estimate)."""
 
@@ -137,7 +184,7 @@ class OdometryConfig:
     steer_noise: float = 0.002  # rad, steer-encoder noise
 
 
-@dataclass(frozen=True)
+@dataclass
 class FilterConfig:
     """Pallet pose Kalman filter in O (x, y, yaw)."""
 
@@ -154,14 +201,32 @@ class FilterConfig:
     # 100 trials: heading at insertion p95 0.69 -> 0.45 deg)
     drift_xy_per_s: float = 0.002  # m per sqrt(s): slow forgetting of old detections
     drift_yaw_per_s: float = 0.002  # rad per sqrt(s)
-    reinit_after: int = 8  # consecutive gated-out detections that re-start the track
+    reinit_after: int = 8  # consecutive gated-out detections that re-start the track (only
+    # on detections inside the target's prior gate: never on a neighbour)
+    ambiguity_ratio: float = 4.0  # a detection is the target only when the next one in the
+    # gate is this many times farther (Mahalanobis d^2); else the scan is ambiguous
+
     drift_rate_sd: float = 0.005  # rad/s, prior sd of the odometry's yaw drift rate (gyro
     # bias), estimated as a 4th state: in O the pallet turns about the truck at that rate
     # (0: not estimated, X_OP a random walk only)
     drift_rate_walk: float = 1e-4  # rad/s per sqrt(s), random walk of that rate
 
 
-@dataclass(frozen=True)
+@dataclass
+class VehicleOverrides:
+    """Truck parameters the controller and plant assume instead of the vehicle file's
+    (``tune``'s vehicle sliders); None keeps the file's value."""
+
+    tau: float | None = None  # s, steer lag
+    B: float | None = None  # 1/rad, tire stiffness factor
+    C: float | None = None  # tire shape factor
+    mu: float | None = None  # tire friction coefficient
+
+    def as_dict(self) -> dict:
+        return {k: float(v) for k, v in asdict(self).items() if v is not None}
+
+
+@dataclass
 class RunConfig:
     """One closed-loop run: sensors, truth, randomness."""
 
@@ -179,42 +244,69 @@ class RunConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
 
 
-def load_controller_config(path: str | Path) -> ControllerConfig:
-    """Read a controller config YAML (the keys of :class:`ControllerConfig`; missing keys keep
-    their defaults; a ``controller:`` top-level mapping is accepted too)."""
-    try:
-        d = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise ClosedLoopConfigError(f"cannot read controller config {path}: {e}") from e
-    if isinstance(d, dict) and isinstance(d.get("controller"), dict):
-        d = d["controller"]  # other top-level sections (vehicle_overrides) are not ours
-    if not isinstance(d, dict):
-        raise ClosedLoopConfigError(f"{path}: a controller config is a mapping")
-    names = {f.name: f for f in fields(ControllerConfig)}
-    bad = sorted(set(d) - set(names))
-    if bad:
-        raise ClosedLoopConfigError(f"{path}: unknown controller key(s): {', '.join(bad)}")
-    kw = {}
-    for k, v in d.items():
-        default = getattr(ControllerConfig(), k)
+@dataclass
+class ClosedLoopConfig:
+    """The sections of a config file (every one optional; missing keys keep defaults)."""
+
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    vehicle_overrides: VehicleOverrides = field(default_factory=VehicleOverrides)
+
+    def validate(self, where: str = "config") -> "ClosedLoopConfig":
+        """All rules, cross-field ones included, in one place (errors name the section)."""
         try:
-            kw[k] = type(default)(v)
-        except (TypeError, ValueError) as e:
-            raise ClosedLoopConfigError(f"{path}: {k} must be a {type(default).__name__}") from e
-    return ControllerConfig(**kw).validate()
+            self.controller.validate()
+        except ClosedLoopConfigError as e:
+            raise ClosedLoopConfigError(f"{where}: {e}") from None
+        for sec in ("odometry", "filter", "vehicle_overrides"):
+            for f in fields(getattr(self, sec)):
+                v = getattr(getattr(self, sec), f.name)
+                if v is not None and isinstance(v, (int, float)) and (
+                        not np.isfinite(v) or v < 0):
+                    raise ClosedLoopConfigError(
+                        f"{where}: {sec}.{f.name} must be finite and >= 0, got {v}")
+        if self.filter.ambiguity_ratio < 1.0:
+            raise ClosedLoopConfigError(f"{where}: filter.ambiguity_ratio must be >= 1")
+        return self
+
+    def run_config(self, **kw) -> RunConfig:
+        """A RunConfig with these odometry, filter and vehicle sections."""
+        return RunConfig(odometry=self.odometry, filter=self.filter,
+                         vehicle_overrides=self.vehicle_overrides.as_dict(), **kw)
+
+
+def load_config(path: str | Path | None = None, text: str | None = None) -> "ClosedLoopConfig":
+    """The config of a YAML file ``path`` and/or YAML ``text`` (applied after the file);
+    defaults when both are None. Raises ClosedLoopConfigError naming the file and field."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    cfg = ClosedLoopConfig()
+    for where, kw in ((str(path), {"filename": str(path)}) if path is not None else (None, None),
+                      ("--config-text", {"data": text}) if text is not None else (None, None)):
+        if where is None:
+            continue
+        if "filename" in kw and not Path(path).is_file():
+            raise ClosedLoopConfigError(f"cannot read config {path}: no such file")
+        try:
+            cfg = yaml_load_typed(schema=ClosedLoopConfig, defaults=cfg, **kw)
+        except (RuntimeError, ValueError, TypeError, AssertionError, yaml.YAMLError) as e:
+            # (the typed loader asserts on a list where a mapping belongs)
+            what = f"a section must be a mapping, got {e}" if isinstance(e, AssertionError) \
+                else str(e)
+            raise ClosedLoopConfigError(f"{where}: {what}") from None
+        cfg.validate(where)
+    return cfg
+
+
+def load_controller_config(path: str | Path) -> "ControllerConfig":
+    """The ``controller`` section of a config file (:func:`load_config`)."""
+    return load_config(path).controller
 
 
 def load_vehicle_overrides(path: str | Path) -> dict:
     """The ``vehicle_overrides`` section of a config YAML (tau, B, C, mu), {} when absent."""
-    try:
-        d = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise ClosedLoopConfigError(f"cannot read controller config {path}: {e}") from e
-    ov = d.get("vehicle_overrides", {}) if isinstance(d, dict) else {}
-    bad = sorted(set(ov) - set(VEHICLE_OVERRIDES))
-    if bad:
-        raise ClosedLoopConfigError(f"{path}: unknown vehicle override(s): {', '.join(bad)}")
-    return {k: float(v) for k, v in ov.items()}
+    return load_config(path).vehicle_overrides.as_dict()
 
 
 VEHICLE_OVERRIDES = ("tau", "B", "C", "mu")
@@ -232,17 +324,46 @@ def apply_vehicle_overrides(spec, overrides: dict):
     return replace(spec, **kw)
 
 
+def _field_comments(cls) -> dict[str, str]:
+    """The trailing comment of each field's line in the source of ``cls`` (for saved YAML)."""
+    import inspect
+
+    out = {}
+    try:
+        src = inspect.getsource(cls).splitlines()
+    except OSError:
+        return out
+    names = {f.name for f in fields(cls)}
+    for line in src:
+        head, sep, comment = line.partition("#")
+        name = head.strip().split(":")[0]
+        if sep and name in names and ":" in head:
+            out[name] = comment.strip()
+    return out
+
+
+def _round(v):
+    """A float with 6 significant digits (9.600000000000001 -> 9.6)."""
+    return float(f"{v:.6g}") if isinstance(v, float) else v
+
+
 def save_controller_config(cfg: ControllerConfig, path: str | Path, force: bool = False,
                            comment: str = "", vehicle_overrides: dict | None = None) -> Path:
-    """Write a controller config YAML readable by :func:`load_controller_config` (and the
-    vehicle overrides by :func:`load_vehicle_overrides`)."""
+    """Write a config YAML readable by :func:`load_config`: the controller section (each key
+    with its unit and meaning as a comment, values rounded to 6 significant digits) and the
+    vehicle overrides."""
     path = Path(path)
     refuse_overwrite(path, force)
-    head = "# RLPF-Dock controller config (SI units); read by rlpf-dock simulate --config\n"
-    if comment:
-        head += "".join(f"# {line}\n" for line in comment.splitlines())
-    doc: dict = {"controller": asdict(cfg)}
+    lines = ["# RLPF-Dock closed-loop config (SI units); read by rlpf-dock simulate --config"]
+    lines += [f"# {line}" for line in comment.splitlines()]
+    notes = _field_comments(ControllerConfig)
+    lines.append("controller:")
+    for k, v in asdict(cfg).items():
+        val = yaml.safe_dump(_round(v), default_flow_style=True).strip().removesuffix("...")
+        lines.append(f"  {k}: {val.strip()}" + (f"  # {notes[k]}" if notes.get(k) else ""))
     if vehicle_overrides:
-        doc["vehicle_overrides"] = {k: float(v) for k, v in vehicle_overrides.items()}
-    path.write_text(head + yaml.safe_dump(doc, sort_keys=False))
+        lines.append("vehicle_overrides:  # truck parameters instead of the vehicle file's")
+        for k, v in vehicle_overrides.items():
+            lines.append(f"  {k}: {_round(float(v))}")
+    path.write_text("\n".join(lines) + "\n")
     return path

@@ -50,8 +50,10 @@ ControllerState, for drawing and summaries).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -64,14 +66,46 @@ from sim.closed_loop.planner import DockingPlanner, PlannedTrajectory, PlanResul
 from sim.closed_loop.pose_filter import PalletEstimate
 
 CONTROL_RATE_HZ = 50.0
-PHASES = ("approach", "insert", "stop", "backoff", "done")
+
+
+class Phase(StrEnum):
+    """The controller's phase; its integer code (``setpoints.phase``, exports) is the index
+    in :data:`PHASES`."""
+
+    APPROACH = "approach"
+    INSERT = "insert"
+    STOP = "stop"
+    BACKOFF = "backoff"
+    DONE = "done"
+    REFUSED = "refused"  # stopped for good, safely, with a Refusal
+
+
+PHASES = tuple(Phase)
+
+
+class Refusal(StrEnum):
+    """Why the controller refused to dock (or why it stopped, while it may still resume)."""
+
+    TARGET_NOT_FOUND = "target_not_found"  # nothing detected near the target's prior pose
+    TARGET_LOST = "target_lost"  # the target not seen again for stop_time s near it
+    TARGET_AMBIGUOUS = "target_ambiguous"  # two detections equally likely the target
+    TARGET_UNCERTAIN = "target_uncertain"  # its pose too uncertain to enter the pockets
+    NO_SAFE_APPROACH = "no_safe_approach"  # no valid plan / misaligned, back-offs used up
+    OBSTACLE_IN_PATH = "obstacle_in_path"  # the laser sees something in the swept footprint
+
+
+Setpoints = namedview("Setpoints", ["delta_ref", "v_delta_ref", "u_ref", "plan_id", "phase"])
+
+
+def _idle(s, z, t) -> None:
+    """Supervision of a final phase: nothing to do."""
 
 
 @dataclass
 class ControllerState:
     """Everything the controller remembers (abstract state)."""
 
-    phase: str = "approach"
+    phase: Phase = Phase.APPROACH
     traj: PlannedTrajectory | None = None
     plan_id: int = 0
     t_set: float = 0.0  # s, sim time when tau was last set
@@ -91,7 +125,10 @@ class ControllerState:
     cold_failures: int = 0  # consecutive failed cold plans without a running plan
     track_error: float = 0.0  # m, front axle to the running plan's path
     retries: int = 0  # back-offs so far
-    gave_up: bool = False  # max_backoffs reached: stopped for good
+    gave_up: bool = False  # refused: stopped for good
+    stop_reason: str = ""  # Refusal of the current stop (the refusal if it does not clear)
+    refusal: str = ""  # Refusal, once refused
+    ambiguous: int = 0  # scans in a row with an ambiguous target (the filter's count)
     command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     setpoints: np.ndarray = field(default_factory=lambda: np.zeros(5))
     results: list = field(default_factory=list)  # (t, PlanResult summary)
@@ -104,7 +141,7 @@ class ControllerState:
         """Why the run is not docked (from the events): '' when done."""
         if self.phase == "done":
             return ""
-        trans = [e for _, e in self.events if "->" in e or e.startswith("giving up")]
+        trans = [e for _, e in self.events if "->" in e]
         fails = [e for _, e in self.events if e.startswith("re-plan failed")]
         out = f"ended in {self.phase}"
         if trans:
@@ -128,15 +165,18 @@ class DockingController(LeafSystem):
         self.planner = planner or DockingPlanner(spec, params, cfg)
         self.dt = 1.0 / CONTROL_RATE_HZ
         self.replan_every = max(1, int(round(CONTROL_RATE_HZ / cfg.replan_rate_hz)))
-        self.DeclareVectorInputPort("estimated_state", NX)
-        self.DeclareAbstractInputPort(
+        self.ambiguous_stop = int(cfg.ambiguous_stop)
+        self._z_port = self.DeclareVectorInputPort("estimated_state", NX)
+        self._est_port = self.DeclareAbstractInputPort(
             "pallet_estimate", AbstractValue.Make(PalletEstimate(np.zeros(3), np.eye(3))))
         self._s = self.DeclareAbstractState(AbstractValue.Make(ControllerState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._tick)
         ticket = {self.abstract_state_ticket(self._s)}
-        self.DeclareVectorOutputPort("command", 2, self._calc_command, ticket)
-        self.DeclareVectorOutputPort("setpoints", 5, self._calc_setpoints, ticket)
-        self.DeclareStateOutputPort("status", self._s)
+        self._command_port = self.DeclareVectorOutputPort("command", 2, self._calc_command,
+                                                          ticket)
+        self._setpoints_port = self.DeclareVectorOutputPort(
+            "setpoints", len(Setpoints.get_fields()), self._calc_setpoints, ticket)
+        self._status_port = self.DeclareStateOutputPort("status", self._s)
 
     @property
     def replan_period(self) -> float:
@@ -154,10 +194,10 @@ class DockingController(LeafSystem):
         t = float(context.get_time())
         old: ControllerState = context.get_abstract_state(int(self._s)).get_value()
         s = replace(old, tick=old.tick + 1)
-        z = np.array(self.get_input_port(0).Eval(context), dtype=float)
-        est: PalletEstimate = self.get_input_port(1).Eval(context)
+        z = np.array(self._z_port.Eval(context), dtype=float)
+        est: PalletEstimate = self._est_port.Eval(context)
         self._read_estimate(s, est, t)
-        if s.phase != "done" and (old.tick % self.replan_every == 0):
+        if s.phase not in (Phase.DONE, Phase.REFUSED) and old.tick % self.replan_every == 0:
             self._supervise(s, z, t)
         s.command, s.setpoints = self._control(s, z, t)
         state.get_mutable_abstract_state(int(self._s)).set_value(s)
@@ -167,8 +207,10 @@ class DockingController(LeafSystem):
         s.sd_lat = est.sd_lateral()
         s.sd_yaw = float(est.sd()[2])
         s.estimate_age = est.age(t)
+        s.ambiguous = int(getattr(est, "ambiguous_in_row", 0))
 
-    def _set_phase(self, s: ControllerState, phase: str, t: float, why: str) -> None:
+    def _set_phase(self, s: ControllerState, phase: Phase, t: float, why: str) -> None:
+        phase = Phase(phase)
         if s.phase != phase:
             s.events.append((t, f"{s.phase} -> {phase}: {why}"))
             s.phase, s.phase_since = phase, t
@@ -188,58 +230,100 @@ class DockingController(LeafSystem):
         return float((X_PV @ np.array([self.spec.forks.tip_x, 0.0]))[0])
 
     def _supervise(self, s: ControllerState, z: np.ndarray, t: float) -> None:
-        """Re-plan tick: phase changes, the OCP re-solve and the fallbacks."""
+        """Re-plan tick: the checks that stop any motion towards the pallet, then the
+        handler of the phase."""
+        if s.phase in (Phase.APPROACH, Phase.INSERT) and self._must_stop(s, z, t):
+            return
+        {Phase.APPROACH: self._on_approach, Phase.INSERT: self._on_insert,
+         Phase.STOP: self._on_stop, Phase.BACKOFF: self._on_backoff,
+         Phase.DONE: _idle, Phase.REFUSED: _idle}[s.phase](s, z, t)
+
+    def _must_stop(self, s: ControllerState, z: np.ndarray, t: float) -> bool:
+        """Stop (True) when the target is ambiguous, too uncertain to enter near the face, or
+        not seen for ``stop_time`` s within ``stale_stop_gap`` of it."""
+        cfg = self.cfg
+        if s.ambiguous >= self.ambiguous_stop:
+            self._stop(s, t, Refusal.TARGET_AMBIGUOUS, f"{s.ambiguous} scans in a row with "
+                       f"two pallet detections equally likely the target")
+            return True
+        if self.fork_tip_depth(s, z) > -0.3 and not self._certain(s):
+            code = Refusal.TARGET_NOT_FOUND if s.estimate_age == np.inf else \
+                Refusal.TARGET_UNCERTAIN
+            self._stop(s, t, code, f"pallet too uncertain to enter (sd lateral "
+                                   f"{s.sd_lat * 1e3:.0f} mm, yaw "
+                                   f"{np.degrees(s.sd_yaw):.2f} deg)")
+            return True
+        if cfg.stop_time < s.estimate_age < np.inf and \
+                self.fork_tip_depth(s, z) > -cfg.stale_stop_gap:
+            self._stop(s, t, Refusal.TARGET_LOST,
+                       f"no pallet estimate for {s.estimate_age:.1f} s")
+            return True
+        return False
+
+    def _stop(self, s: ControllerState, t: float, why: Refusal, text: str) -> None:
+        """To the stop phase, remembering why (the refusal if it does not clear)."""
+        s.stop_reason = str(why)
+        self._set_phase(s, Phase.STOP, t, text)
+
+    def _refuse(self, s: ControllerState, t: float, why: Refusal, text: str) -> None:
+        """Stop for good, safely, with a typed reason (the run ends REFUSED)."""
+        s.refusal = str(why)
+        s.gave_up = True
+        self._set_phase(s, Phase.REFUSED, t, f"refused ({why}): {text}")
+
+    def _on_stop(self, s: ControllerState, z: np.ndarray, t: float) -> None:
         cfg = self.cfg
         fresh = s.estimate_age <= cfg.stale_time
         near = self.fork_tip_depth(s, z) > -0.3
-        if s.phase in ("approach", "insert") and near and not self._certain(s):
-            self._set_phase(s, "stop", t, f"pallet too uncertain to enter (sd lateral "
-                                          f"{s.sd_lat * 1e3:.0f} mm, yaw "
-                                          f"{np.degrees(s.sd_yaw):.2f} deg)")
+        at_rest = abs(z[U]) < 0.05
+        if at_rest and t - s.phase_since > cfg.refuse_after:
+            self._refuse(s, t, Refusal(s.stop_reason or Refusal.NO_SAFE_APPROACH),
+                         f"stopped for {t - s.phase_since:.0f} s without a way on")
             return
-        if s.phase in ("approach", "insert") and s.estimate_age > cfg.stop_time and \
-                s.estimate_age < np.inf and self.fork_tip_depth(s, z) > -cfg.stale_stop_gap:
-            self._set_phase(s, "stop", t, f"no pallet estimate for {s.estimate_age:.1f} s")
+        if near and at_rest and s.estimate_age == np.inf:
+            self._refuse(s, t, Refusal.TARGET_NOT_FOUND, "no detection of the target at its "
+                         "prior pose")
             return
-        if s.phase == "stop":
-            if s.gave_up:
-                return
-            if s.must_backoff:
-                if abs(z[U]) < 0.05:
-                    self._start_backoff(s, z, t, "backing off to try again")
-            elif abs(z[U]) < 0.05 and abs(z[DELTA]) < 0.05 and (
-                    self._certain(s) or not near) and (
-                    fresh or s.estimate_age == np.inf
-                    or (t - s.phase_since > cfg.stale_resume_time
-                        and self.fork_tip_depth(s, z) < -cfg.stale_stop_gap)):
-                # at rest, wheel straight: resume on a fresh estimate, on the prior (nothing
-                # seen yet) or, far from the pallet, on an old one after a while (driving on
-                # finds the pallet again; the certainty check above stops before the face)
-                s.traj, s.failures = None, 0
-                self.planner.reset()
-                self._set_phase(s, "approach", t, "fresh certain estimate" if fresh else
-                                "resuming on the last estimate")
-            elif near and t - s.phase_since > 1.0:
-                self._start_backoff(s, z, t, "not safe to enter: backing off")
-            return
-        if s.phase == "backoff":
-            done = self._backoff_done(s, z)
-            if done:
-                s.must_backoff = False
-                self._set_phase(s, "stop", t, f"backed off ({done})")
-            return
-        if s.phase == "insert":
-            lat, head = self.fork_offset(s, z)
-            depth = self.fork_tip_depth(s, z)
-            if -0.2 < depth < 0.0 and (abs(lat) > cfg.enter_max_lat
-                                       or abs(head) > np.radians(cfg.enter_max_head_deg)):
-                self._set_phase(s, "stop", t, f"misaligned at the face ({lat * 1e3:.0f} mm, "
-                                              f"{np.degrees(head):.1f} deg): not entering")
-                s.must_backoff = True
-            return
-        # approach: re-plan
+        if s.must_backoff:
+            if at_rest:
+                self._start_backoff(s, z, t, "backing off to try again")
+        elif at_rest and abs(z[DELTA]) < 0.05 and s.ambiguous == 0 and (
+                self._certain(s) or not near) and (
+                fresh or s.estimate_age == np.inf
+                or (t - s.phase_since > cfg.stale_resume_time
+                    and self.fork_tip_depth(s, z) < -cfg.stale_stop_gap)):
+            # at rest, wheel straight: resume on a fresh estimate, on the prior (nothing
+            # seen yet) or, far from the pallet, on an old one after a while (driving on
+            # finds the pallet again; the certainty check above stops before the face)
+            s.traj, s.failures = None, 0
+            self.planner.reset()
+            self._set_phase(s, Phase.APPROACH, t, "fresh certain estimate" if fresh else
+                            "resuming on the last estimate")
+        elif near and t - s.phase_since > 1.0 and s.ambiguous == 0:
+            self._start_backoff(s, z, t, "not safe to enter: backing off")
+
+    def _on_backoff(self, s: ControllerState, z: np.ndarray, t: float) -> None:
+        done = self._backoff_done(s, z)
+        if done:
+            s.must_backoff = False
+            self._stop(s, t, Refusal(s.stop_reason or Refusal.NO_SAFE_APPROACH),
+                       f"backed off ({done})")
+
+    def _on_insert(self, s: ControllerState, z: np.ndarray, t: float) -> None:
+        cfg = self.cfg
+        lat, head = self.fork_offset(s, z)
+        depth = self.fork_tip_depth(s, z)
+        if -0.2 < depth < 0.0 and (abs(lat) > cfg.enter_max_lat
+                                   or abs(head) > np.radians(cfg.enter_max_head_deg)):
+            self._stop(s, t, Refusal.NO_SAFE_APPROACH, f"misaligned at the face "
+                       f"({lat * 1e3:.0f} mm, {np.degrees(head):.1f} deg): not entering")
+            s.must_backoff = True
+
+    def _on_approach(self, s: ControllerState, z: np.ndarray, t: float) -> None:
+        """Re-plan (cold without a plan, warm with one) and use or judge the result."""
+        cfg = self.cfg
         if s.traj is not None and t < s.t_set:
-            return  # a cold plan from rest: the truck waits the solve's wall time
+            return  # a cold plan from rest: the truck waits the solve's compute time
         if s.traj is not None and s.traj.T - s.tau(t) < cfg.switch_time:
             self._hand_over(s, z, t, "plan end reached")
             return
@@ -254,36 +338,50 @@ class DockingController(LeafSystem):
             if not at_rest:
                 self._judge_budget(res)
         else:
-            # the truck moves on the running plan while the solver works: the warm re-solve
-            # and its cold retry share solve_budget s of wall time, a later answer is stale
-            budget = cfg.solve_budget
-            res = self.planner.plan(self._start_state(s, z, t), X_OP,
-                                    time_limit=min(cfg.warm_time_limit, budget))
-            left = budget - res.compute_time - cfg.plan_check_time
-            if not res.ok and s.traj.T - s.tau(t) > cfg.switch_on_failure and \
-                    left > 0.25 * budget:
-                # far from the end (the estimate moved, the warm start is poor): one cold
-                # solve in what is left of the budget
-                cold = self.planner.plan(z, X_OP, warm=False, time_limit=left)
-                cold.solve_time += res.solve_time
-                cold.cpu_time += res.cpu_time
-                res = cold
-            self._judge_budget(res)
+            res = self._replan_moving(s, z, t, X_OP)
         s.results.append((t, _summary(res)))
-        degraded = not fresh
         if res.ok:
-            from_rest = s.traj is None
-            s.cold_failures = s.pending = 0
-            s.traj = PlannedTrajectory(res.plan, self.params)
-            s.plan_id += 1
-            # a cold plan from rest starts once the solver is done (the truck held still)
-            s.tau0, s.t_set, s.failures = 0.0, t + (res.compute_time if from_rest else 0.0), 0
-            s.lam = cfg.slow_factor if degraded else 1.0
-            return
-        if (s.traj is not None and res.status == "iteration_limit"
-                and "time limit" in res.reason and s.pending < cfg.max_pending):
-            # real-time iteration: the next re-plan resumes this solve; the running plan is
-            # driven on unchanged meanwhile (as if the solve took a few periods)
+            self._adopt(s, res, t, degraded=s.estimate_age > cfg.stale_time)
+        else:
+            self._on_failed_plan(s, z, t, res)
+
+    def _replan_moving(self, s: ControllerState, z: np.ndarray, t: float,
+                       X_OP: Pose2) -> PlanResult:
+        """The warm re-solve while the truck moves on the running plan and, far from its
+        end, one cold retry in what is left of ``solve_budget``."""
+        cfg = self.cfg
+        budget = cfg.solve_budget
+        res = self.planner.plan(self._start_state(s, z, t), X_OP,
+                                time_limit=min(cfg.warm_time_limit, budget))
+        left = budget - res.compute_time - (0.0 if res.deterministic else cfg.plan_check_time)
+        if not res.ok and not res.time_limited and \
+                s.traj.T - s.tau(t) > cfg.switch_on_failure and left > 0.25 * budget:
+            # far from the end (the estimate moved, the warm start is poor): one cold
+            # solve in what is left of the budget (its checks included)
+            cold = self.planner.plan(z, X_OP, warm=False, time_limit=left - (
+                cfg.plan_check_time if res.deterministic else 0.0))
+            for k in ("solve_time", "cpu_time", "model_time", "iterations"):
+                setattr(cold, k, getattr(cold, k) + getattr(res, k))
+            cold.retry = True
+            res = cold
+        self._judge_budget(res)
+        return res
+
+    def _adopt(self, s: ControllerState, res: PlanResult, t: float, degraded: bool) -> None:
+        from_rest = s.traj is None
+        s.cold_failures = s.pending = 0
+        s.traj = PlannedTrajectory(res.plan, self.params)
+        s.plan_id += 1
+        # a cold plan from rest starts once the solver is done (the truck held still)
+        s.tau0, s.t_set, s.failures = 0.0, t + (res.compute_time if from_rest else 0.0), 0
+        s.lam = self.cfg.slow_factor if degraded else 1.0
+
+    def _on_failed_plan(self, s: ControllerState, z: np.ndarray, t: float,
+                        res: PlanResult) -> None:
+        cfg = self.cfg
+        if s.traj is not None and res.time_limited and s.pending < cfg.max_pending:
+            # (realtime budget) real-time iteration: the next re-plan resumes this solve;
+            # the running plan is driven on unchanged meanwhile
             s.pending += 1
             return
         s.pending = 0
@@ -296,13 +394,15 @@ class DockingController(LeafSystem):
                 # axis to a pose the OCP accepts, then try again
                 s.cold_failures = 0
                 s.must_backoff = True
-                self._set_phase(s, "stop", t, f"no valid plan from here "
-                                              f"({cfg.max_cold_failures} cold attempts)")
+                self._stop(s, t, Refusal.NO_SAFE_APPROACH, f"no valid plan from here "
+                                                           f"({cfg.max_cold_failures} cold "
+                                                           f"attempts)")
             return
         stale = self._plan_stale(s, z)
         if s.failures >= cfg.max_failures and stale:
-            self._set_phase(s, "stop", t, f"{s.failures} failed re-plans and the last plan "
-                                          f"is no longer valid ({stale})")
+            self._stop(s, t, Refusal.NO_SAFE_APPROACH, f"{s.failures} failed re-plans and "
+                                                       f"the last plan is no longer valid "
+                                                       f"({stale})")
             return
         s.tau0, s.t_set = s.tau(t), t  # keep the last valid plan, slower
         s.lam = cfg.slow_factor
@@ -325,11 +425,11 @@ class DockingController(LeafSystem):
         if not self._alignable(s, z):
             e, th = self._axis_offset(s, z)
             s.must_backoff = True
-            self._set_phase(s, "stop", t, f"{why}, but {e * 1e3:.0f} mm / "
-                                          f"{np.degrees(th):.1f} deg off the pocket axis: "
-                                          f"too far to insert, backing off")
+            self._stop(s, t, Refusal.NO_SAFE_APPROACH, f"{why}, but {e * 1e3:.0f} mm / "
+                       f"{np.degrees(th):.1f} deg off the pocket axis: too far to insert, "
+                       f"backing off")
             return
-        self._set_phase(s, "insert", t, f"{why}: following the pocket axis")
+        self._set_phase(s, Phase.INSERT, t, f"{why}: following the pocket axis")
 
     def _plan_stale(self, s: ControllerState, z: np.ndarray) -> str:
         """Why the running plan may no longer be driven ('' while it may): its engagement
@@ -360,12 +460,12 @@ class DockingController(LeafSystem):
 
     def _start_backoff(self, s: ControllerState, z: np.ndarray, t: float, why: str) -> None:
         if s.retries >= self.cfg.max_backoffs:
-            s.gave_up = True
-            s.events.append((t, f"giving up after {s.retries} back-offs: stopped"))
+            self._refuse(s, t, Refusal(s.stop_reason or Refusal.NO_SAFE_APPROACH),
+                         f"giving up after {s.retries} back-offs ({why})")
             return
         s.retries += 1
         s.backoff_from = z[[X, Y]].copy()
-        self._set_phase(s, "backoff", t, why)
+        self._set_phase(s, Phase.BACKOFF, t, why)
 
     def _backoff_done(self, s: ControllerState, z: np.ndarray) -> str:
         """Why the back-off may end ('' while it must go on): driven at least
@@ -418,7 +518,8 @@ class DockingController(LeafSystem):
             braking = 0.0 < u_ref < cfg.entry_speed
             fx = m * (-cfg.insert_decel * braking + 3.0 * cfg.k_speed * (u_ref - u))
             if d <= 0.003 and abs(u) < 0.02:
-                self._set_phase(s, "done", t, f"stopped, heels {d * 1e3:.0f} mm from target")
+                self._set_phase(s, Phase.DONE, t, f"stopped, heels {d * 1e3:.0f} mm from "
+                                                  f"target")
         elif s.phase == "backoff":
             delta_ref, u_ref = self._reverse_follow(s, z), -cfg.backoff_speed
             vd = vd_ref = cfg.k_steer * (delta_ref - delta)
@@ -435,9 +536,10 @@ class DockingController(LeafSystem):
             fx = m * cfg.k_speed * 2.0 * (0.0 - u)
         vd = float(np.clip(vd, -sp.steer_rate_max, sp.steer_rate_max))
         fx = float(np.clip(fx, -sp.brake_force_max, sp.traction_force_max))
-        setp = np.array([delta_ref, vd_ref, u_ref, float(s.plan_id),
-                         float(PHASES.index(s.phase))])
-        return np.array([vd, fx]), setp
+        setp = Setpoints(np.zeros(5))
+        setp.delta_ref, setp.v_delta_ref, setp.u_ref = delta_ref, vd_ref, u_ref
+        setp.plan_id, setp.phase = float(s.plan_id), float(PHASES.index(s.phase))
+        return np.array([vd, fx]), np.array(setp[:], dtype=float)
 
     def _path_steer(self, s: ControllerState, z: np.ndarray, tau: float) -> tuple[float, float]:
         """(delta_ref rad, v_delta feedforward rad/s) of the approach: the plan's steer at the
@@ -554,9 +656,16 @@ def rest_state(z: np.ndarray) -> np.ndarray:
 
 
 def _summary(res: PlanResult) -> dict:
-    return {"ok": res.ok, "status": res.status, "solve_time": res.solve_time,
-            "cpu_time": res.compute_time, "warm": res.warm, "at_rest": res.at_rest,
-            "T": float(res.plan.T) if res.plan is not None else float("nan"),
-            "method": res.plan.solver if res.plan is not None else "",
-            "iterations": res.plan.iterations if res.plan is not None else None,
+    """One re-plan's record (ControllerState.results): JSON-friendly, no NaN. Times in s:
+    ``compute_time`` the one the budget judged (modelled, or CPU with the realtime budget),
+    ``model_time`` modelled from the iterations, ``cpu_time`` / ``solve_time`` this process's
+    CPU / wall time (machine-dependent)."""
+    plan = res.plan
+    return {"ok": res.ok, "status": res.status, "compute_time": res.compute_time,
+            "model_time": res.model_time, "cpu_time": res.cpu_time,
+            "solve_time": res.solve_time, "iterations": int(res.iterations),
+            "warm": res.warm, "at_rest": res.at_rest, "retry": res.retry,
+            "time_limited": res.time_limited, "method": res.method,
+            "T": float(plan.T) if plan is not None else None,
+            "J": float(plan.cost["J"]) if plan is not None else None,
             "reason": res.reason[:200]}

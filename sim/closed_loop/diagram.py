@@ -23,10 +23,16 @@ from models.scanner import load_scanner
 from models.vehicle import VehicleSpec, load_vehicle
 from rlpf.finder import PalletFinder
 from sim.closed_loop.config import ControllerConfig, RunConfig, apply_vehicle_overrides
-from sim.closed_loop.controller import PHASES, ControllerState, DockingController
+from sim.closed_loop.controller import PHASES, ControllerState, DockingController, Phase
 from sim.closed_loop.laser import LaserSystem, default_X_VL
 from sim.closed_loop.odometry import OdometrySystem
-from sim.closed_loop.outcome import DockingOutcome, evaluate
+from sim.closed_loop.outcome import (
+    ContactChecker,
+    DockingOutcome,
+    FailureCause,
+    Verdict,
+    evaluate,
+)
 from sim.closed_loop.perception import PerceptionSystem
 from sim.closed_loop.plant import initial_state, make_plant, perturb_params
 from sim.closed_loop.pose_filter import PalletFilterSystem
@@ -70,14 +76,41 @@ class ClosedLoopResult:
     stats: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
+        """The run as JSON-friendly values (no NaN: None where nothing could be measured,
+        with a note); everything but the ``machine`` section is reproducible."""
         o = self.outcome
-        return {"success": o.success, "reasons": o.reasons,
-                "lateral_error_mm": 1e3 * o.lateral_error,
-                "heading_error_deg": float(np.degrees(o.heading_error)),
-                "lateral_at_insertion_mm": 1e3 * o.lateral_at_insertion,
-                "heading_at_insertion_deg": float(np.degrees(o.heading_at_insertion)),
-                "heel_gap_mm": 1e3 * o.heel_gap, "final_speed": o.final_speed,
+        ins = np.isfinite(o.lateral_at_insertion)
+        return {"verdict": str(o.verdict), "cause": o.cause, "refusal": o.refusal,
+                "line": verdict_line(o, self.stats), "success": o.success,
+                "reasons": o.reasons,
+                "lateral_error_mm": _num(1e3 * o.lateral_error),
+                "heading_error_deg": _num(np.degrees(o.heading_error)),
+                "lateral_at_insertion_mm": _num(1e3 * o.lateral_at_insertion),
+                "heading_at_insertion_deg": _num(np.degrees(o.heading_at_insertion)),
+                "not_measured": [] if ins else [
+                    "errors at insertion: the fork tips never crossed the target's face"],
+                "heel_gap_mm": _num(1e3 * o.heel_gap), "final_speed": _num(o.final_speed),
                 "contact": o.contact, **self.stats}
+
+
+def _num(v) -> float | None:
+    """A finite float, or None (JSON null: not measured)."""
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def verdict_line(o: DockingOutcome, stats: dict) -> str:
+    """The one line of the outcome: DOCKED / REFUSED (reason) / FAILED (cause)."""
+    if o.verdict == Verdict.DOCKED:
+        return f"DOCKED at {stats.get('docked_time_s') or 0.0:.2f} s"
+    if o.verdict == Verdict.REFUSED:
+        last = stats.get("refusal_event", "")
+        return f"REFUSED ({o.refusal}), safe: stopped with no contact; {last}"
+    c = o.contact
+    if c is not None:
+        return (f"FAILED ({o.cause}): {c['part']} into {c['object']} at t = "
+                f"{c['time']:.2f} s")
+    return f"FAILED ({o.cause}): " + "; ".join(o.reasons)
 
 
 def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None = None,
@@ -109,7 +142,7 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
     perc = b.AddSystem(PerceptionSystem(finder, scanner, X_VL, run.perception_latency,
                                         camera_spec))
     filt = b.AddSystem(PalletFilterSystem(scenario.prior_X_WP, run.filter, scanner.scan_period,
-                                          run.perception_latency + 1e-3))
+                                          run.perception_latency + 1e-3, scenario.prior_sd))
     ctl = b.AddSystem(DockingController(spec, ctrl_params, ctrl, planner))
     b.Connect(plant.get_output_port(0), odo.GetInputPort("plant_state"))
     b.Connect(plant.get_output_port(0), laser.GetInputPort("plant_state"))
@@ -145,8 +178,11 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
 
 
 def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
-                    timeout: float | None = None, settle: float = 0.3) -> ClosedLoopResult:
-    """Simulate until the controller is done (plus ``settle`` s) or the timeout."""
+                    timeout: float | None = None, settle: float = 0.3,
+                    progress=None) -> ClosedLoopResult:
+    """Simulate until the controller is done or has refused (plus ``settle`` s), a contact
+    (checked every simulator step: collision, wrong pallet) or the timeout.
+    ``progress(t, t_end)`` is called about once per simulated second."""
     sc = loop.scenario
     sim = Simulator(loop.diagram)
     ctx = sim.get_mutable_context()
@@ -159,19 +195,28 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
         sim.set_target_realtime_rate(1.0)
     ctl = loop.controller
     cctx = ctl.GetMyContextFromRoot(ctx)
-    done_at = [None]
+    status_port, state_port = ctl.GetOutputPort("status"), loop.plant.get_output_port(0)
+    checker = ContactChecker(sc.scene, loop.spec, sc.target)
+    t_end = timeout if timeout is not None else ctl.cfg.timeout
+    mon = {"done_at": None, "contact": None, "next_progress": 1.0}
 
     def monitor(root_context):
-        st: ControllerState = ctl.GetOutputPort("status").Eval(cctx)
         t = root_context.get_time()
-        if st.phase == "done" and done_at[0] is None:
-            done_at[0] = t
-        if done_at[0] is not None and t >= done_at[0] + settle:
-            return EventStatus.ReachedTermination(ctl, "docked")
+        contact = checker.check(t, state_port.Eval(pctx))
+        if contact is not None:
+            mon["contact"] = contact
+            return EventStatus.ReachedTermination(ctl, contact["kind"])
+        st: ControllerState = status_port.Eval(cctx)
+        if st.phase in (Phase.DONE, Phase.REFUSED) and mon["done_at"] is None:
+            mon["done_at"] = t
+        if progress is not None and t >= mon["next_progress"]:
+            mon["next_progress"] += 1.0
+            progress(t, t_end)
+        if mon["done_at"] is not None and t >= mon["done_at"] + settle:
+            return EventStatus.ReachedTermination(ctl, str(st.phase))
         return EventStatus.Succeeded()
 
     sim.set_monitor(monitor)
-    t_end = timeout if timeout is not None else ctl.cfg.timeout
     if loop.visualizer is not None:
         loop.visualizer.start_recording()
     sim.Initialize()
@@ -179,46 +224,116 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
     sim.AdvanceTo(t_end)
     wall = time.perf_counter() - w0
     if loop.visualizer is not None:
+        if mon["contact"] is not None:
+            loop.visualizer.mark_contact(mon["contact"])
         loop.visualizer.finish_recording()
     t_now = ctx.get_time()
     logs = {k: lg.FindLog(ctx) for k, lg in loop.loggers.items()}
     t = logs["state"].sample_times()
     states = logs["state"].data().T
-    z_now = loop.plant.get_output_port(0).Eval(pctx)
+    z_now = state_port.Eval(pctx)
     if len(t) == 0 or t[-1] < t_now:
         t = np.r_[t, t_now]
         states = np.vstack([states.reshape(-1, NX), z_now])
-    st: ControllerState = ctl.GetOutputPort("status").Eval(cctx)
+    st: ControllerState = status_port.Eval(cctx)
     outcome = evaluate(sc.scene, loop.spec, t, states, sc.target)
-    if st.phase != "done":
-        outcome.success = False
-        outcome.reasons.append(f"controller ended in phase {st.phase!r}, not docked "
-                               f"(after {t_now:.1f} s)")
-    solve = np.array([r["solve_time"] for _, r in st.results]) if st.results else np.zeros(0)
-    ok = np.array([r["ok"] for _, r in st.results], dtype=bool) if st.results else np.zeros(0)
-    pe = loop.filter.filter.est
-    dist = float(np.sum(np.hypot(np.diff(states[:, X]), np.diff(states[:, Y]))))
-    stats = {
-        "time_s": float(t_now), "docked_time_s": done_at[0], "wall_time_s": wall,
-        "realtime_factor": float(t_now / wall) if wall > 0 else float("inf"),
-        "distance_m": dist, "replans": int(len(solve)), "replans_failed": int((~ok).sum()),
-        "solve_ms_median": float(np.median(solve) * 1e3) if solve.size else float("nan"),
-        "solve_ms_p99": float(np.percentile(solve, 99) * 1e3) if solve.size else float("nan"),
-        "solve_ms_max": float(np.max(solve) * 1e3) if solve.size else float("nan"),
-        "replan_period_ms": 1e3 * ctl.replan_period,
-        "scans": loop.laser.count, "detections_used": pe.n_used,
-        "detections_rejected": pe.n_rejected,
-        "perception_ms_median": float(np.median(loop.perception.times_ms))
-        if loop.perception.times_ms else float("nan"),
-        "pallet_sd_lateral_mm": 1e3 * st.sd_lat, "final_phase": st.phase,
-        "final_speed_mps": float(abs(states[-1][U])),
-        "events": [f"{tt:.2f}s {e}" for tt, e in st.events],
-        "cause": st.cause() if not outcome.success else "",
-        "backoffs": st.retries,
-    }
+    _judge(outcome, st, mon["contact"], t_now)
+    est = loop.filter.GetOutputPort("pallet_estimate").Eval(loop.filter.GetMyContextFromRoot(ctx))
+    stats = _stats(loop, st, est, t, states, t_now, mon["done_at"], wall)
     return ClosedLoopResult(outcome, t, states, logs["estimate"].data().T,
                             logs["setpoints"].data().T, logs["command"].data().T, float(t_now),
                             wall, st, stats)
+
+
+def _judge(o: DockingOutcome, st: ControllerState, contact: dict | None, t_now: float) -> None:
+    """The verdict: a contact fails the run whatever the rest; then the controller's end."""
+    if contact is not None:
+        o.contact = contact
+        o.verdict, o.cause = Verdict.FAILED, contact["kind"]
+        msg = (f"{contact['part']} {'entered' if contact['kind'] == 'wrong_pallet' else 'hit'}"
+               f" {contact['object']} at t = {contact['time']:.2f} s")
+        if not any(msg in r for r in o.reasons):
+            o.reasons.insert(0, msg)
+    elif o.contact is not None:  # (between the monitor's steps, from the log)
+        o.verdict, o.cause = Verdict.FAILED, str(FailureCause.COLLISION)
+    elif st.phase == Phase.DONE:
+        o.verdict = Verdict.DOCKED if o.success else Verdict.FAILED
+        o.cause = "" if o.success else str(FailureCause.NOT_INSERTED)
+    elif st.phase == Phase.REFUSED:
+        safe = o.final_speed <= 0.03
+        o.verdict = Verdict.REFUSED if safe else Verdict.FAILED
+        o.cause = "" if safe else str(FailureCause.UNSAFE_REFUSAL)
+        o.refusal = st.refusal
+        o.reasons = [f"refused: {st.refusal}"]
+    else:
+        o.verdict, o.cause = Verdict.FAILED, str(FailureCause.TIMEOUT)
+        o.reasons.append(f"neither docked nor refused after {t_now:.1f} s (controller in "
+                         f"{st.phase})")
+    o.success = o.verdict == Verdict.DOCKED
+
+
+def _pcts(x) -> dict:
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return {"n": 0}
+    return {"n": int(x.size), "median_ms": float(np.median(x) * 1e3),
+            "p99_ms": float(np.percentile(x, 99) * 1e3), "max_ms": float(np.max(x) * 1e3)}
+
+
+def plan_stats(results: list) -> dict:
+    """The plans of a run, apart: the first, plans at standstill, re-plans while moving (and
+    of those the failed -- no usable plan -- and, realtime budget only, the real-time
+    iteration continuations, which are not failures)."""
+    rs = [r for _, r in results]
+    first = rs[0] if rs else None
+    rest = [r for r in rs[1:] if r["at_rest"]]
+    moving = [r for r in rs[1:] if not r["at_rest"]]
+    key = "compute_time"
+    return {
+        "first": None if first is None else {
+            "ok": first["ok"], "status": first["status"], "iterations": first["iterations"],
+            "compute_ms": first[key] * 1e3},
+        "at_rest": len(rest), "at_rest_failed": sum(not r["ok"] for r in rest),
+        "moving": len(moving),
+        "moving_failed": sum(not r["ok"] and not r["time_limited"] for r in moving),
+        "continued": sum(r["time_limited"] for r in moving),
+        "cold_retries": sum(r["retry"] for r in moving),
+        "over_budget": sum(r["status"] == "over_budget" for r in rs),
+        "moving_compute": _pcts([r[key] for r in moving]),
+        "at_rest_compute": _pcts([r[key] for r in rest]),
+    }
+
+
+def _stats(loop: ClosedLoop, st: ControllerState, est, t, states, t_now, done_at,
+           wall) -> dict:
+    ctl = loop.controller
+    rs = [r for _, r in st.results]
+    dist = float(np.sum(np.hypot(np.diff(states[:, X]), np.diff(states[:, Y]))))
+    events = [f"{tt:.2f}s {e}" for tt, e in st.events]
+    deciding = [f"{tt:.2f}s {e}" for tt, e in st.events if "->" in e]
+    perc = loop.perception.times_ms
+    return {
+        "time_s": float(t_now), "docked_time_s": done_at if st.phase == Phase.DONE else None,
+        "distance_m": dist, "budget": ctl.cfg.budget,
+        "replans": len(rs), "replans_failed": sum(not r["ok"] and not r["time_limited"]
+                                                  for r in rs),
+        "plans": plan_stats(st.results),
+        "replan_period_ms": 1e3 * ctl.replan_period,
+        "scans": loop.laser.count, "detections_used": est.n_used,
+        "detections_rejected": est.n_rejected, "scans_ambiguous": est.n_ambiguous,
+        "track_restarts": est.reinits,
+        "pallet_sd_lateral_mm": _num(1e3 * st.sd_lat), "final_phase": str(st.phase),
+        "final_speed_mps": float(abs(states[-1][U])),
+        "events": events, "deciding_events": deciding,
+        "refusal_event": next((e for e in reversed(events) if "refused" in e), ""),
+        "cause_detail": st.cause(), "backoffs": st.retries,
+        "machine": {  # this computer's times: not reproducible
+            "wall_time_s": wall,
+            "realtime_factor": float(t_now / wall) if wall > 0 else None,
+            "cpu_moving": _pcts([r["cpu_time"] for r in rs[1:] if not r["at_rest"]]),
+            "cpu_at_rest": _pcts([r["cpu_time"] for r in rs if r["at_rest"]]),
+            "perception_ms_median": float(np.median(perc)) if perc else None},
+    }
 
 
 def phase_name(code: float) -> str:

@@ -9,6 +9,7 @@ clutter, at every logged true pose. Touching anything is a failure, whatever the
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -17,6 +18,24 @@ from models.frames import Pose2, wrap_angle
 from models.polygons import convex_polygons_intersect
 from models.vehicle import VehicleSpec
 from sim.world import Scene
+
+
+class Verdict(StrEnum):
+    """How a run ended: docked, refused safely (with a Refusal), or failed (a FailureCause)."""
+
+    DOCKED = "DOCKED"
+    REFUSED = "REFUSED"
+    FAILED = "FAILED"
+
+
+class FailureCause(StrEnum):
+    """Why a run failed."""
+
+    COLLISION = "collision"  # the truck or a fork touched an object or a pallet block
+    WRONG_PALLET = "wrong_pallet"  # a fork entered a pallet other than the target
+    TIMEOUT = "timeout"  # neither docked nor refused within the time limit
+    NOT_INSERTED = "not_inserted"  # stopped as docked, but the forks are not (fully) in
+    UNSAFE_REFUSAL = "unsafe_refusal"  # refused while still moving
 
 
 @dataclass(frozen=True)
@@ -44,6 +63,9 @@ class DockingOutcome:
     final_speed: float  # m/s
     contact: dict | None = None  # first contact: time, part, object
     extra: dict = field(default_factory=dict)
+    verdict: Verdict = Verdict.FAILED
+    cause: str = ""  # FailureCause of a FAILED run
+    refusal: str = ""  # the controller's Refusal of a REFUSED run
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -76,6 +98,58 @@ def scene_obstacles(scene: Scene) -> list[_Obstacle]:
             out.append(_Obstacle(poly, c, float(np.max(np.hypot(*(poly - c).T))),
                                  f"{o.kind}:{i}", False))
     return out
+
+
+class ContactChecker:
+    """Contact of the true truck (body, fork blades) with the world at one pose: blocks and
+    boards of every pallet and all clutter (``collision``), or a fork blade inside the
+    footprint of a pallet other than the target (``wrong_pallet``). Run every simulator
+    step."""
+
+    def __init__(self, scene: Scene, spec: VehicleSpec, target: int | None):
+        self.obs = scene_obstacles(scene)
+        body = np.asarray(spec.body_outline, dtype=float)
+        forks = spec.fork_polygons()
+        self.parts = [("body", body, False)] + [(f"fork{i}", f, True)
+                                                for i, f in enumerate(forks)]
+        self.forks = forks
+        self.r_truck = float(np.max(np.hypot(*np.concatenate([body] + forks).T)))
+        self.others = []
+        for i, p in enumerate(scene.pallets):
+            if i == target:
+                continue
+            m = p.model
+            rect = np.array([[0.0, -m.width / 2], [m.length, -m.width / 2],
+                             [m.length, m.width / 2], [0.0, m.width / 2]])
+            poly = p.X_WP @ rect
+            c = poly.mean(axis=0)
+            self.others.append((i, poly, c, float(np.max(np.hypot(*(poly - c).T)))))
+
+    def check(self, t: float, z: np.ndarray) -> dict | None:
+        """The contact at time t (s) with the true state z (11, in W), or None."""
+        X_WV = Pose2(z[X], z[Y], z[PSI])
+        p = X_WV.translation()
+        near = [o for o in self.obs if np.hypot(*(o.centre - p)) < o.radius + self.r_truck]
+        for name, poly_V, is_fork in self.parts:
+            if not near:
+                break
+            poly = X_WV @ poly_V
+            for o in near:
+                if is_fork and o.label.startswith("pallet") and not o.fork_height:
+                    continue  # boards are above/below the blades
+                if convex_polygons_intersect(poly, o.poly):
+                    return {"time": float(t), "kind": str(FailureCause.COLLISION),
+                            "part": name, "object": o.label,
+                            "where": [float(v) for v in poly.mean(axis=0)]}
+        for i, poly_W, c, r in self.others:
+            if np.hypot(*(c - p)) > r + self.r_truck:
+                continue
+            for k, f in enumerate(self.forks):
+                if convex_polygons_intersect(X_WV @ f, poly_W):
+                    return {"time": float(t), "kind": str(FailureCause.WRONG_PALLET),
+                            "part": f"fork{k}", "object": f"pallet:{i}",
+                            "where": [float(v) for v in (X_WV @ f).mean(axis=0)]}
+        return None
 
 
 def first_contact(scene: Scene, spec: VehicleSpec, times: np.ndarray,
@@ -111,9 +185,14 @@ def pallet_errors(spec: VehicleSpec, X_WP: Pose2, z: np.ndarray) -> tuple[float,
 
 
 def evaluate(scene: Scene, spec: VehicleSpec, times: np.ndarray, states: np.ndarray,
-             target: int = 0, criteria: SuccessCriteria | None = None) -> DockingOutcome:
+             target: int | None = 0, criteria: SuccessCriteria | None = None) -> DockingOutcome:
     """Judge a run from the logged true states (n, 11) at times (n,)."""
     cr = criteria or SuccessCriteria()
+    if target is None:  # no pallet at the named target: only contact can be judged
+        contact = first_contact(scene, spec, times, states)
+        nan = float("nan")
+        return DockingOutcome(False, ["no pallet at the named target"], nan, nan, nan, nan,
+                              nan, nan, float(abs(states[-1][U])), contact)
     X_WP = scene.pallets[target].X_WP
     lat, head, heel = pallet_errors(spec, X_WP, states[-1])
     reasons = []

@@ -9,7 +9,7 @@ changes, only this module changes.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,11 +36,22 @@ class PlanResult:
     # machine shared with other jobs the wall time also counts the waits for a core)
     at_rest: bool = False  # a plan from standstill, the truck held still while it is solved
     # (the first plan, after a back-off): not a receding-horizon re-plan
+    iterations: int = 0  # interior-point iterations of the call (all attempts)
+    method: str = ""  # "ipm", "ipm+snopt", ...
+    model_time: float = 0.0  # s, modelled compute time: iterations x iteration_time, plus
+    # nlp_fallback_time for a fallback to SNOPT/IPOPT, plus plan_check_time
+    deterministic: bool = True  # judged by model_time (else by CPU time)
+    retry: bool = False  # a cold retry after a failed warm re-solve (times: both)
+    time_limited: bool = False  # (realtime budget) a warm re-solve stopped by its CPU limit:
+    # the next warm re-solve resumes it (real-time iteration)
 
     @property
     def compute_time(self) -> float:
-        """The solve's duration on a dedicated computer: its CPU time (the wall time when
-        that is unknown or smaller)."""
+        """The solve's duration the controller judges: the modelled time (deterministic
+        budget) or, with the realtime budget, the CPU time (the wall time when that is
+        unknown or smaller)."""
+        if self.deterministic:
+            return self.model_time
         return self.solve_time if not self.cpu_time < self.solve_time else self.cpu_time
 
 
@@ -97,22 +108,40 @@ class DockingPlanner:
 
         self._cold_options = dict(self.ocp.solver_options)
 
-    def _limit(self, warm: bool, time_limit: float | None = None) -> None:
+    def _limit(self, warm: bool, time_limit: float | None = None) -> float:
         """Solver options of a warm re-solve (looser optimality, few iterations: the next
-        re-plan refines it) or of a cold solve (the OCP's defaults), with a time limit
-        (``time_limit`` s, else the config's warm or cold limit)."""
+        re-plan refines it) or of a cold solve (the OCP's defaults), limited to ``time_limit``
+        s (else the config's warm or cold limit): CPU time with the realtime budget, the
+        interior point's iterations that fit in it (``iteration_time`` each) with the
+        deterministic one. Returns the limit (s)."""
         opts = self.ocp.solver_options
         opts.clear()
         opts.update(self._cold_options)
         cfg = self.cfg
         limit = float(time_limit if time_limit is not None
                       else cfg.warm_time_limit if warm else cfg.cold_time_limit)
+        unhurried = not warm and limit >= cfg.cold_time_limit
+        if cfg.deterministic:
+            st = self.settings
+            self.ocp.settings = replace(
+                st, ipm_max_iter=cfg.iterations_for(limit) if warm else st.ipm_max_iter,
+                ipm_cold_max_iter=st.ipm_cold_max_iter if unhurried
+                else cfg.iterations_for(limit),
+                cold_guess_speeds=st.cold_guess_speeds if unhurried
+                else st.cold_guess_speeds[:1])
+            self.ocp.ipm_time_limit = None
+            self.ocp.nlp_fallback = unhurried
+            if warm and self.cfg.solver == "snopt":
+                opts["Major optimality tolerance"] = float(cfg.warm_optimality_tol)
+                opts["Major iterations limit"] = int(cfg.warm_major_iterations)
+            return limit
         # the interior point solves first (docking/ipm.py); only an unhurried cold plan (from
         # standstill, the full cold limit) falls back to SNOPT/IPOPT when it fails: a re-plan
         # while moving is not handed over (SNOPT checks its time limit between major
         # iterations and overruns it by seconds; the controller keeps the last valid plan)
+        self.ocp.settings = self.settings
         self.ocp.ipm_time_limit = limit
-        self.ocp.nlp_fallback = not warm and limit >= cfg.cold_time_limit
+        self.ocp.nlp_fallback = unhurried
         if self.cfg.solver == "snopt":
             opts["Time limit"] = limit
             if warm:
@@ -120,6 +149,7 @@ class DockingPlanner:
                 opts["Major iterations limit"] = int(cfg.warm_major_iterations)
         else:
             opts["max_cpu_time"] = limit
+        return limit
 
     @staticmethod
     def weights(cfg: ControllerConfig) -> OcpWeights:
@@ -141,29 +171,50 @@ class DockingPlanner:
         ``warm_time_limit`` s; the first plan, and the first after :meth:`reset`, is cold
         (kinematic initial guess) within ``cold_time_limit`` s; ``time_limit`` overrides
         either. The limits are the solver's own and it may overrun them: the caller judges
-        ``solve_time``."""
+        ``compute_time``. (A cold solve leaves the last successful plan as the next warm
+        start: a failed cold retry does not cost the warm start of the next re-plan.)"""
         z = np.array(z0, dtype=float).ravel()[:NX]
         z[U] = float(np.clip(z[U], 0.0, self.spec.docking_speed_max))
         t0, c0 = time.perf_counter(), time.process_time()
-        attempts = [bool(warm and self.has_plan)]
-        res = None
-        for use_warm in attempts:
-            # (a cold solve leaves the last successful plan as the next warm start: a failed
-            # cold retry does not cost the warm start of the next re-plan)
-            self._limit(use_warm, time_limit)
-            try:
-                plan = self.ocp.solve(z, X_OP, warm_start=use_warm)
-            except (RlpfDockError, RuntimeError, ValueError) as e:
-                res = PlanResult(False, "error", f"{type(e).__name__}: {e}", 0.0)
-                break
+        use_warm = bool(warm and self.has_plan)
+        limit = self._limit(use_warm, time_limit)
+        try:
+            plan = self.ocp.solve(z, X_OP, warm_start=use_warm)
+        except (RlpfDockError, RuntimeError, ValueError) as e:
+            res = PlanResult(False, "error", f"{type(e).__name__}: {e}", 0.0)
+            plan = None
+        else:
             res = PlanResult(bool(plan.success), str(plan.status.value), plan.reason, 0.0,
                              plan if plan.success else None, bool(plan.warm))
-            if res.ok:
-                self.has_plan = True
-                break
+            self.has_plan = self.has_plan or res.ok
         res.solve_time = time.perf_counter() - t0
         res.cpu_time = time.process_time() - c0
+        res.deterministic = self.cfg.deterministic
+        res.warm = use_warm
+        res.method = plan.solver if plan is not None else ""
+        res.iterations = self._iterations(plan)
+        res.model_time = self.model_time(res.iterations, res.method)
+        res.time_limited = (not res.deterministic and use_warm and plan is not None
+                            and res.status == "iteration_limit" and res.cpu_time >= limit)
         return res
+
+    def _iterations(self, plan: DockingPlan | None) -> int:
+        """Interior-point iterations of a plan (a fallback's: every cold attempt at its cap,
+        the OCP does not report them past the fallback)."""
+        if plan is None:
+            return 0
+        if plan.iterations is not None and plan.solver == "ipm":
+            return int(plan.iterations)
+        st = self.ocp.settings
+        return int(st.ipm_cold_max_iter * len(st.cold_guess_speeds))
+
+    def model_time(self, iterations: int, method: str) -> float:
+        """Modelled compute time (s) of a solve: ``iteration_time`` per interior-point
+        iteration, ``nlp_fallback_time`` for a fallback to the NLP solver, and the plan's
+        checks (``plan_check_time``)."""
+        cfg = self.cfg
+        nlp = cfg.nlp_fallback_time if method not in ("", "ipm") else 0.0
+        return iterations * cfg.iteration_time + nlp + cfg.plan_check_time
 
     def reset(self) -> None:
         self.ocp.reset_warm_start()

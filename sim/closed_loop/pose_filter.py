@@ -9,6 +9,14 @@ state (a slow random walk, prior sd ``drift_rate_sd``), so the estimate follows 
 instead of lagging behind it. Each
 detection (already in O, with its covariance) is gated by d^2 = nu^T S^-1 nu < ``gate_chi2``
 and fused.
+
+Association (the target's identity): of a scan's detections the one nearest to the track
+(Mahalanobis) is fused only when it is unambiguous -- the next one inside the gate is
+``ambiguity_ratio`` times farther (d^2); else nothing is fused and the scan counts as
+ambiguous (``ambiguous_in_row``; the controller stops and, if it does not clear, refuses).
+A track is re-started (``reinit_after`` rejections in a row) only on a detection inside the
+gate of the target's prior (its pose and uncertainty as given, with the odometry drift since
+added): never on a neighbour seen better.
 """
 
 from __future__ import annotations
@@ -36,6 +44,9 @@ class PalletEstimate:
     n_rejected: int = 0
     last_d2: float = float("nan")
     history: list = field(default_factory=list, repr=False)  # (t, x, y, yaw, used)
+    ambiguous_in_row: int = 0  # scans in a row whose nearest detection was ambiguous
+    n_ambiguous: int = 0  # such scans in all
+    reinits: int = 0
 
     @property
     def X_OP(self) -> Pose2:
@@ -57,13 +68,18 @@ class PalletEstimate:
 class PalletPoseFilter:
     """The filter itself (no Drake): ``predict(distance)``, ``update(z, R, t) -> bool``."""
 
-    def __init__(self, prior: Pose2, cfg: FilterConfig):
+    def __init__(self, prior: Pose2, cfg: FilterConfig,
+                 prior_sd: tuple[float, float] | None = None):
+        """``prior``: the target's pose in O; ``prior_sd`` (m, rad) its 1-sigma uncertainty
+        (default the config's ``prior_sd_xy``, ``prior_sd_yaw``)."""
         self.cfg = cfg
         self.rejected_in_row = 0
-        self.reinits = 0
+        sd_xy, sd_yaw = prior_sd if prior_sd is not None else (cfg.prior_sd_xy,
+                                                               cfg.prior_sd_yaw)
         self.est = PalletEstimate(
-            prior.to_array(), np.diag([cfg.prior_sd_xy ** 2, cfg.prior_sd_xy ** 2,
-                                       cfg.prior_sd_yaw ** 2]))
+            prior.to_array(), np.diag([sd_xy ** 2, sd_xy ** 2, sd_yaw ** 2]))
+        self.prior_mean = self.est.mean.copy()  # the target as the user named it, with the
+        self.prior_cov = self.est.cov.copy()  # odometry drift since: the re-start gate
         self.rate = 0.0  # rad/s, the yaw drift rate of O (X_OP turns about the truck)
         self._P = np.zeros((4, 4))  # covariance of (x, y, yaw, rate)
         self._P[:3, :3] = self.est.cov
@@ -94,6 +110,54 @@ class PalletPoseFilter:
         P[:3, :3] += np.diag(q)
         self._P = P
         self.est.cov = P[:3, :3].copy()
+        self.prior_cov = self.prior_cov + np.diag(q)
+
+    def copy(self) -> PalletPoseFilter:
+        """An independent copy (the system keeps one per Context state)."""
+        new = object.__new__(PalletPoseFilter)
+        new.__dict__.update(self.__dict__)
+        e = self.est
+        new.est = PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used, e.n_rejected,
+                                 e.last_d2, list(e.history), e.ambiguous_in_row,
+                                 e.n_ambiguous, e.reinits)
+        new._P = self._P.copy()
+        new.prior_mean, new.prior_cov = self.prior_mean.copy(), self.prior_cov.copy()
+        return new
+
+    def prior_d2(self, z: np.ndarray, R: np.ndarray) -> float:
+        """Mahalanobis d^2 of a detection to the target's prior (with the drift since)."""
+        nu = np.asarray(z, dtype=float) - self.prior_mean
+        nu[2] = float(wrap_angle(nu[2]))
+        return float(nu @ np.linalg.solve(self.prior_cov + self.measurement_cov(R), nu))
+
+    def associate(self, detections: list) -> tuple[int | None, bool]:
+        """(index of the detection to fuse or None, ambiguous) among ``detections``
+        [(z, R, ...)]: the nearest to the track, unless the next one inside the gate is
+        less than ``ambiguity_ratio`` times farther (d^2)."""
+        if not detections:
+            return None, False
+        d2 = np.array([self.mahalanobis2(d[0], d[1]) for d in detections])
+        order = np.argsort(d2, kind="stable")
+        best = int(order[0])
+        if len(order) > 1:
+            second = float(d2[order[1]])
+            if second < self.cfg.gate_chi2 and \
+                    second < self.cfg.ambiguity_ratio * max(float(d2[best]), 1.0):
+                return None, True
+        return best, False
+
+    def step(self, detections: list, t: float) -> None:
+        """Associate one scan's detections and fuse the target's (see the module)."""
+        if not detections:
+            return
+        k, ambiguous = self.associate(detections)
+        e = self.est
+        if ambiguous:
+            e.ambiguous_in_row += 1
+            e.n_ambiguous += 1
+            return
+        e.ambiguous_in_row = 0
+        self.update(detections[k][0], detections[k][1], t)
 
     def measurement_cov(self, R: np.ndarray) -> np.ndarray:
         c = self.cfg
@@ -124,7 +188,8 @@ class PalletPoseFilter:
             self.est.n_rejected += 1
             self.rejected_in_row += 1
             self.est.history.append((t, *np.asarray(z, dtype=float), False))
-            if self.rejected_in_row >= self.cfg.reinit_after:
+            if self.rejected_in_row >= self.cfg.reinit_after and \
+                    self.prior_d2(z, R) < self.cfg.gate_chi2:
                 self.reinitialize(z, Rm, t)
             return False
         self.rejected_in_row = 0
@@ -153,43 +218,54 @@ class PalletPoseFilter:
         self._P[:3, :3] = self.est.cov
         self.est.stamp = float(t)
         self.rejected_in_row = 0
-        self.reinits += 1
+        self.est.reinits += 1
 
 
 class PalletFilterSystem(LeafSystem):
     """Input ports ``detections`` (abstract PerceptionOutput) and ``estimated_state`` (11, in
     O); output ``pallet_estimate`` (abstract PalletEstimate). Periodic unrestricted update at
-    ``period`` s with ``offset`` (after the perception's)."""
+    ``period`` s with ``offset`` (after the perception's). The filter (belief, drift rate,
+    counters) and the last odometry position and detection stamp are abstract state: a fresh
+    Context starts from the prior."""
 
-    def __init__(self, prior: Pose2, cfg: FilterConfig, period: float, offset: float):
+    def __init__(self, prior: Pose2, cfg: FilterConfig, period: float, offset: float,
+                 prior_sd: tuple[float, float] | None = None):
         super().__init__()
         self.set_name("pallet_filter")
-        self.filter = PalletPoseFilter(prior, cfg)
-        self.DeclareAbstractInputPort("detections", AbstractValue.Make(PerceptionOutput()))
-        self.DeclareVectorInputPort("estimated_state", NX)
-        self._last = {"stamp": -np.inf, "p": None, "t": None}
-        self._state = self.DeclareAbstractState(AbstractValue.Make(self._snapshot()))
+        self.prototype = PalletPoseFilter(prior, cfg, prior_sd)
+        self._det_port = self.DeclareAbstractInputPort("detections",
+                                                       AbstractValue.Make(PerceptionOutput()))
+        self._z_port = self.DeclareVectorInputPort("estimated_state", NX)
+        self._filter = self.DeclareAbstractState(AbstractValue.Make(self.prototype.copy()))
+        self._last = self.DeclareAbstractState(AbstractValue.Make(
+            {"stamp": -np.inf, "p": None, "t": None}))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, offset, self._update)
-        self.DeclareStateOutputPort("pallet_estimate", self._state)
+        self._est_port = self.DeclareAbstractOutputPort(
+            "pallet_estimate", lambda: AbstractValue.Make(self.prototype.est),
+            self._calc_estimate, {self.abstract_state_ticket(self._filter)})
 
-    def _snapshot(self) -> PalletEstimate:
-        e = self.filter.est
-        return PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used, e.n_rejected,
-                              e.last_d2, e.history)
+    def filter_of(self, context) -> PalletPoseFilter:
+        """The filter in this system's ``context``."""
+        return context.get_abstract_state(int(self._filter)).get_value()
+
+    def _calc_estimate(self, context, out) -> None:
+        e = self.filter_of(context).est
+        out.set_value(PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used,
+                                     e.n_rejected, e.last_d2, e.history, e.ambiguous_in_row,
+                                     e.n_ambiguous, e.reinits))
 
     def _update(self, context, state) -> None:
-        z = self.get_input_port(1).Eval(context)
+        z = self._z_port.Eval(context)
         p = np.array([z[X], z[Y]])
         t = float(context.get_time())
-        if self._last["p"] is not None:
-            self.filter.predict(float(np.hypot(*(p - self._last["p"]))), t - self._last["t"], p)
-        self._last["p"], self._last["t"] = p, t
-        det: PerceptionOutput = self.get_input_port(0).Eval(context)
-        if det.stamp > self._last["stamp"]:
-            self._last["stamp"] = det.stamp
-            # nearest (Mahalanobis) detection first: the others are other pallets or outliers
-            if det.detections:
-                zm, Rm, _pcp = min(det.detections,
-                                   key=lambda d: self.filter.mahalanobis2(d[0], d[1]))
-                self.filter.update(zm, Rm, det.stamp)
-        state.get_mutable_abstract_state(int(self._state)).set_value(self._snapshot())
+        filt = self.filter_of(context).copy()
+        last = dict(context.get_abstract_state(int(self._last)).get_value())
+        if last["p"] is not None:
+            filt.predict(float(np.hypot(*(p - last["p"]))), t - last["t"], p)
+        last["p"], last["t"] = p, t
+        det: PerceptionOutput = self._det_port.Eval(context)
+        if det.stamp > last["stamp"]:
+            last["stamp"] = det.stamp
+            filt.step(det.detections, det.stamp)
+        state.get_mutable_abstract_state(int(self._filter)).set_value(filt)
+        state.get_mutable_abstract_state(int(self._last)).set_value(last)

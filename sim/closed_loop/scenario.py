@@ -26,10 +26,33 @@ class DockingScenario:
 
     scene: Scene
     X_WV0: Pose2  # true start pose of the truck
-    prior_X_WP: Pose2  # the rough pallet pose the controller is given
+    prior_X_WP: Pose2  # the target as the user names it: the rough pallet pose the
+    # controller is given (with ``prior_sd``)
     u0: float = 0.0  # m/s start speed
-    target: int = 0  # index of the pallet to dock into
+    target: int | None = 0  # index of the scene pallet at the named target (the judge's
+    # truth; None: no pallet there, any docking is into a wrong pallet)
     description: str = ""
+    prior_sd: tuple[float, float] | None = None  # (m, rad) 1 sigma of the named pose
+    # (None: the filter config's prior_sd_xy, prior_sd_yaw)
+
+
+TARGET_MATCH = 0.6  # m, a scene pallet this close to the named pose is the target
+
+
+def name_target(sc: DockingScenario, X_WT: Pose2,
+                sd: tuple[float, float] | None = None) -> DockingScenario:
+    """The scenario with the target named by the user: pose X_WT (entry-face centre, x into
+    the pockets) with 1-sigma uncertainty ``sd`` (m, rad). The judged target is the scene
+    pallet within TARGET_MATCH of it (None when there is none)."""
+    from dataclasses import replace as _replace
+
+    d = [np.hypot(*(p.X_WP.translation() - X_WT.translation())) for p in sc.scene.pallets]
+    k = int(np.argmin(d)) if d else None
+    target = k if k is not None and d[k] <= TARGET_MATCH else None
+    return _replace(sc, prior_X_WP=X_WT, target=target, prior_sd=sd,
+                    description=sc.description + f"; target named at ({X_WT.x:.2f}, "
+                    f"{X_WT.y:.2f}, {np.degrees(X_WT.yaw):.1f} deg)"
+                    + ("" if target is not None else ": no pallet there"))
 
 
 def from_catalogue(name: str, seed: int, spec: VehicleSpec, X_VL: Pose2, back: float = 1.0,
@@ -38,12 +61,14 @@ def from_catalogue(name: str, seed: int, spec: VehicleSpec, X_VL: Pose2, back: f
     """A catalogue scene with the truck ``back`` m behind the scene's laser pose and a prior
     pallet estimate off by ``prior_error`` (x m, y m, yaw rad, in P)."""
     scene = build_scenario(name, seed)
-    if not scene.pallets:
-        from sim.closed_loop.config import ClosedLoopConfigError
-
-        raise ClosedLoopConfigError(f"scenario {name!r} has no pallet to dock into")
     X_WL = scene.X_WL @ Pose2(-back, 0.0, 0.0)
     X_WV0 = X_WL @ X_VL.inverse()
+    if not scene.pallets:
+        # nothing to dock into: the user's target where a pallet would stand, 3.5 m ahead of
+        # the scene's laser (the run must refuse: nothing there is a pallet)
+        prior = scene.X_WL @ Pose2(3.5, 0.0, 0.0) @ Pose2(*prior_error)
+        return DockingScenario(scene, X_WV0, prior, 0.0, None,
+                               f"{name} (seed {seed}): no pallet; target named 3.5 m ahead")
     target = int(np.argmin([np.hypot(*(p.X_WP.translation() - X_WV0.translation()))
                             for p in scene.pallets]))
     prior = scene.pallets[target].X_WP @ Pose2(*prior_error)

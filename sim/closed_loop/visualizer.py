@@ -106,7 +106,7 @@ class MeshcatVisualizer(LeafSystem):
     ControllerState); periodic publish at ``fps``."""
 
     def __init__(self, meshcat: Meshcat, scene: Scene, spec: VehicleSpec, X_VL: Pose2,
-                 target: int = 0, fps: float = 20.0, scan_every: int = 3):
+                 target: int | None = 0, fps: float = 20.0, scan_every: int = 3):
         super().__init__()
         self.set_name("meshcat_visualizer")
         self.meshcat, self.scene, self.spec, self.fps = meshcat, scene, spec, fps
@@ -121,7 +121,7 @@ class MeshcatVisualizer(LeafSystem):
         self._recording = False
         self.reset_drawing(scene, target, X_VL)
 
-    def reset_drawing(self, scene: Scene, target: int, X_VL: Pose2) -> None:
+    def reset_drawing(self, scene: Scene, target: int | None, X_VL: Pose2) -> None:
         m = self.meshcat
         for p in ("/perception", "/plan", "/path", "/forklift"):
             m.Delete(p)
@@ -129,8 +129,10 @@ class MeshcatVisualizer(LeafSystem):
         draw_forklift(m, self.spec, X_VL)
         axis_marker(m, "/perception/true", Rgba(0.85, 0.1, 0.1, 1.0))
         axis_marker(m, "/perception/detected", Rgba(0.1, 0.3, 0.95, 1.0))
-        X_WP = scene.pallets[target].X_WP
+        X_WP = scene.pallets[target].X_WP if target is not None else \
+            scene.X_WL @ Pose2(3.5, 0.0, 0.0)
         m.SetTransform("/perception/true", X3(X_WP))
+        m.Delete("/contact")
         # look at the pallet from behind and above the start of the approach
         c = 0.5 * (X_WP.translation() + np.array([X_WP.x - 5.0, X_WP.y]))
         m.SetCameraPose(np.array([c[0] - 4.0, c[1] - 5.0, 6.0]), np.array([c[0], c[1], 0.0]))
@@ -154,6 +156,12 @@ class MeshcatVisualizer(LeafSystem):
             self._recording = False
         if len(self._path) > 1:
             self.meshcat.SetLine("/path", np.array(self._path).T, 2.0, Rgba(0, 0, 0, 1))
+
+    def mark_contact(self, contact: dict) -> None:
+        """A red marker where the run ended in a contact (collision or wrong pallet)."""
+        x, y = contact["where"]
+        self.meshcat.SetObject("/contact", Sphere(0.12), Rgba(1.0, 0.0, 0.0, 0.8))
+        self.meshcat.SetTransform("/contact", RigidTransform([x, y, 0.3]))
 
     def save_html(self, path: str | Path) -> Path:
         """Write the self-contained HTML replay of the current scene and recording."""
