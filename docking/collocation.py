@@ -133,6 +133,17 @@ def contracted_hessian_fd(y: np.ndarray, omega: np.ndarray,
     return H
 
 
+def hs_midpoint(z0, z1, f0, f1, a):
+    """Hermite-Simpson midpoint state zc = (z_k + z_k+1) / 2 + a (f_k - f_k+1), a = T h / 8
+    (numpy rows or CasADi vectors: the one formula for every solver)."""
+    return 0.5 * (z0 + z1) + a * (f0 - f1)
+
+
+def hs_defect(z0, z1, f0, fc, f1, b):
+    """Hermite-Simpson defect d_k = z_k+1 - z_k - b (f_k + 4 f_c + f_k+1), b = T h / 6."""
+    return z1 - z0 - b * (f0 + 4.0 * fc + f1)
+
+
 class HermiteSimpson:
     """Defects of N uniform segments in zeta and their derivatives, for one vehicle."""
 
@@ -149,10 +160,10 @@ class HermiteSimpson:
         h, p = self.h, self.params
         a, b = T * h / 8.0, T * h / 6.0
         f, A = f_and_jac(z, w, p) if jac else (f_values(z, w, p), None)
-        zc = 0.5 * (z[:-1] + z[1:]) + a * (f[:-1] - f[1:])
+        zc = hs_midpoint(z[:-1], z[1:], f[:-1], f[1:], a)
         wc = 0.5 * (w[:-1] + w[1:])
         fc, Ac = f_and_jac(zc, wc, p) if jac else (f_values(zc, wc, p), None)
-        d = z[1:] - z[:-1] - b * (f[:-1] + 4.0 * fc + f[1:])
+        d = hs_defect(z[:-1], z[1:], f[:-1], fc, f[1:], b)
         if not jac:
             return {"d": d}
         out = {"d": d, "f": f, "A": A, "fc": fc, "Ac": Ac, "T": T,
@@ -227,4 +238,4 @@ class HermiteSimpson:
 
 
 __all__ = ["NKV", "NY", "NZ", "HermiteSimpson", "contracted_hessian", "contracted_hessian_fd",
-           "f_and_jac", "f_and_jac_jet", "f_values"]
+           "f_and_jac", "f_and_jac_jet", "f_values", "hs_defect", "hs_midpoint"]

@@ -149,3 +149,49 @@ def kinematic_guess(start: np.ndarray, target: Pose2, u_entry: float, spec: Vehi
     # the measured start state replaces knot 0
     z[0, :NX] = np.asarray(start, dtype=float)[:NX]
     return z, w, T
+
+
+# a target is near the edge of reachability when the largest turn radius of a forward Dubins
+# path to it (total turning <= 180 deg) is below this multiple of the truck's smallest radius
+# L / tan(delta_max): the steer lag and rate limit, the lateral-acceleration limit and tire
+# slip leave the plan no room (measured on the failed cold plans of ``bench ocp``)
+REACH_RADIUS_MARGIN = 1.6
+
+
+def largest_turn_radius(start: np.ndarray, target: Pose2, spec: VehicleSpec,
+                        iters: int = 40) -> float:
+    """Largest radius (m) with which a forward CSC Dubins path of the front-axle midpoint
+    reaches the engagement pose turning <= 180 deg in total (0: none; bisection)."""
+    L = spec.wheelbase
+    psi0 = float(start[2])
+    q0 = np.array([start[0] + L * np.cos(psi0), start[1] + L * np.sin(psi0), psi0])
+    psi1 = psi0 + float(wrap_angle(target.yaw - psi0))
+    q1 = np.array([target.x + L * np.cos(psi1), target.y + L * np.sin(psi1), psi1])
+    ok = lambda rho: _dubins_csc_turning(q0, q1, rho) <= np.pi  # noqa: E731
+    lo, hi = 0.0, 1e3
+    if ok(hi):
+        return hi
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def reach_limit(start: np.ndarray, target: Pose2, spec: VehicleSpec,
+                entry_speed: float) -> str:
+    """'' when the target is comfortably reachable from ``start``, else what limits it: the
+    turn radius it needs against the truck's, with its lateral offset and heading change."""
+    rho_min = spec.wheelbase / np.tan(spec.delta_max)
+    rho = largest_turn_radius(start, target, spec)
+    if rho >= REACH_RADIUS_MARGIN * rho_min:
+        return ""
+    psi0 = float(start[2])
+    d = np.array([target.x - start[0], target.y - start[1]])
+    ahead = float(np.cos(psi0) * d[0] + np.sin(psi0) * d[1])
+    lateral = float(-np.sin(psi0) * d[0] + np.cos(psi0) * d[1])
+    dpsi = float(np.degrees(wrap_angle(target.yaw - psi0)))
+    return (f"turn radius: the engagement pose ({ahead:.2f} m ahead, lateral offset "
+            f"{lateral:+.2f} m, heading change {dpsi:+.1f} deg) needs turns of radius <= "
+            f"{rho:.2f} m, the truck's smallest is {rho_min:.2f} m (steer limit "
+            f"{np.degrees(spec.delta_max):.0f} deg) and the steer rate, steer lag and "
+            f"lateral-acceleration limits leave no margin (< {REACH_RADIUS_MARGIN:g}x)")

@@ -1,23 +1,24 @@
-"""Exact-Hessian primal-dual interior-point solver for the docking OCP.
+"""Exact-Hessian primal-dual interior-point solver of a :class:`docking.nlp.DockingNlp`.
 
-Why hand-written: Drake's SNOPT and IPOPT interfaces take no Lagrangian Hessian (both run
-quasi-Newton, SNOPT ~45 major iterations cold at ~7 ms of its own each on this problem). With
-the exact second derivatives of :mod:`docking.collocation`, a Newton-type method needs a handful
-of iterations warm and a few tens cold, each one sparse factorization (scipy's SuperLU) of the
-banded KKT matrix. The algorithm is the one of IPOPT (Waechter and Biegler 2006) in a reduced
-form: log barrier on the bounds, primal-dual Newton steps, fraction-to-the-boundary rule,
-monotone barrier decrease; the inertia correction uses the inertia-free curvature test of Chiang
-and Zavala (2016), because SuperLU gives no inertia; the globalization is an l1 merit line
-search with one second-order correction instead of IPOPT's filter.
+The algorithm is IPOPT's (Waechter and Biegler 2006, "On the implementation of an
+interior-point filter line-search algorithm for large-scale nonlinear programming", Math.
+Program. 106) in a reduced form: log barrier on the bounds, primal-dual Newton steps on the
+KKT system with the bound multipliers eliminated, fraction-to-the-boundary rule, monotone
+(Fiacco-McCormick) barrier decrease, and the filter line search on (theta = |c|_1, phi =
+barrier objective) with the switching condition, the Armijo test and one second-order
+correction; no restoration phase (a stall is reported instead). The inertia correction uses
+the inertia-free curvature test of Chiang and Zavala (2016) because the banded LU gives no
+inertia. The KKT matrix, in stage order, is banded except for the manoeuvre time's row and
+column: :class:`BorderedBandedKkt` (LAPACK gbtrf + a Schur complement).
 
-It solves the same program as :class:`docking.ocp.DockingOcp`, read from its Drake program at
-each solve (same scaled decision vector x, bounds and costs):
+It solves, with one slack s per inequality row of g (lbg < ubg),
 
-    min  c'x + 1/2 x'Qx   s.t.  d(x) / sz = 0 (defects),  u r - s = 0,  lbx <= x <= ubx,
-                                -a_lat <= s <= a_lat
+    min  1/2 x'Qx + c'x   s.t.  g_eq(x) - lbg_eq = 0,  g_in(x) - s = 0,
+                                lbx <= x <= ubx,  lbg_in <= s <= ubg_in;
 
-with one slack s per lateral-acceleration row. Fixed variables (lbx = ubx: the measured start,
-the engagement pose) are eliminated.
+fixed variables (lbx = ubx: the measured start, the engagement pose) are eliminated. Its
+only view of the problem is the :class:`~docking.nlp.DockingNlp` interface. The constants
+below carry the paper's names (Section 2 and 3; IPOPT's defaults unless noted).
 """
 
 from __future__ import annotations
@@ -26,28 +27,44 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sps
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
-from docking.collocation import NKV, NZ, HermiteSimpson
-from docking.dynamics import R, U
+from docking.nlp import BORDER, DockingNlp, NlpOutcome, SolverStatus
 
+IpmStatus = SolverStatus  # the interior point's outcomes (shared by the NLP's solvers)
+IpmOutcome = NlpOutcome
 
-@dataclass
-class IpmOutcome:
-    x: np.ndarray  # scaled decision vector of the Drake program
-    converged: bool
-    iterations: int
-    eval_time: float  # s in defects, Jacobians and Hessians (numpy)
-    linalg_time: float  # s in KKT assembly and sparse LU
-    max_violation: float  # largest constraint violation (scaled rows)
-    reason: str = ""
-    restarted: bool = False  # started as a restart (see InteriorPointSolver.solve)
-
-    @property
-    def time_limited(self) -> bool:
-        """Stopped by the time limit (its iterate and multipliers are kept to resume)."""
-        return self.reason.startswith("time limit")
+# --- Waechter and Biegler (2006) ---------------------------------------------------------------
+KAPPA_EPS = 10.0  # barrier subproblem solved when E_mu <= kappa_eps mu (eq. 7)
+KAPPA_MU = 0.2  # barrier update mu+ = max(eps/10, min(kappa_mu mu, mu^theta_mu)) (eq. 7)
+THETA_MU = 1.5
+TAU_MIN = 0.99  # fraction to the boundary: tau = max(tau_min, 1 - mu) (eq. 8)
+S_MAX = 100.0  # scaling of the optimality error: s_d = max(s_max, mean |multiplier|) / s_max
+KAPPA_SIGMA = 1e10  # bound multipliers kept within [mu / (kappa_sigma s), kappa_sigma mu / s]
+GAMMA_THETA = 1e-5  # filter envelope (eq. 18)
+GAMMA_PHI = 1e-8
+DELTA_SWITCH = 1.0  # switching condition alpha (-grad phi'd)^s_phi > delta theta^s_theta
+S_THETA = 1.1
+S_PHI = 2.3
+ETA_PHI = 1e-4  # Armijo condition on phi (eq. 20)
+THETA_MAX_FACT = 1e4  # theta_max = 1e4 max(1, theta_0)
+THETA_MIN_FACT = 1e-4  # theta_min = 1e-4 max(1, theta_0)
+KAPPA_1 = 1e-2  # initial push into the bounds (bound_push and bound_frac, Section 3.6)
+MU_INIT = 0.1  # initial barrier parameter of a cold start
+# inertia correction (Section 3.1): delta_w from max(delta_w_min, kappa_w^- last) on, x kappa_w^+
+DELTA_W_0 = 1e-4  # first trial (IPOPT's first_hessian_perturbation)
+KAPPA_W_MINUS = 1.0 / 3.0
+KAPPA_W_PLUS = 8.0
+DELTA_W_MAX = 1e8  # (IPOPT: 1e20) give up beyond this shift
+DELTA_C = 1e-9  # constant regularization of the constraint block (IPOPT: only when singular)
+# line search (not in the paper: this implementation's limits)
+LS_MAX_TRIALS = 14  # step halvings per iteration
+ALPHA_MIN = 1e-9
+STALL_ALPHA = 1e-3  # a step shorter than this ...
+STALL_STEPS = 5  # ... this many times in a row: stalled (IPOPT would restore feasibility)
+# Chiang and Zavala (2016): curvature along the tangential step d_t'W d_t >= kappa |d_t|^2
+CURV_KAPPA = 1e-10
+MULT_LS_MAX = 1e3  # least-squares constraint multipliers larger than this are dropped (y = 0)
 
 
 @dataclass
@@ -58,52 +75,82 @@ class _Warm:
     mu: float | None = None  # barrier parameter to resume with (None: warm_mu)
 
 
-class InteriorPointSolver:
-    """Built once from a :class:`docking.ocp.DockingOcp`; re-reads its bounds and costs."""
+@dataclass
+class _Problem:
+    """One solve's data on the free variables (x then slacks) and rows."""
 
-    def __init__(self, ocp, tol: float = 1e-6, max_iter: int = 60):
-        self.ocp = ocp
-        prog, N = ocp.prog, ocp.N
-        self.N = N
-        self.n = n = prog.num_vars()
-        self.nv = n + N  # decision variables and slacks
-        self.hs = HermiteSimpson(N, ocp.params)
-        self.kidx = np.concatenate([ocp._zidx, ocp._widx], axis=1)  # (N+1, 14)
-        self.tidx = int(ocp._tidx)
-        self.scale = np.empty(n)
-        self.scale[ocp._zidx] = ocp.sz
-        self.scale[ocp._widx] = ocp.sw
-        self.scale[self.tidx] = ocp.sT
-        self.ksc = self.scale[self.kidx]
-        self.row_scale = ocp.sz
-        self.m_def = N * NZ
-        self.m = self.m_def + N
+    lb: np.ndarray  # bounds of all variables (x, s)
+    ub: np.ndarray
+    fixed: np.ndarray
+    free: np.ndarray
+    hasl: np.ndarray  # on the free variables
+    hasu: np.ndarray
+    lbf: np.ndarray
+    ubf: np.ndarray
+    Q: object  # CSR
+    c: np.ndarray
+    qvals: np.ndarray
+    pat: _Pattern
+
+
+@dataclass
+class _Pattern:
+    """KKT index maps on the free variables (fixed rows and columns dropped) and the banded
+    factorization object; cached while the fixed set stays the same."""
+
+    key: tuple
+    nf: int
+    hmask: np.ndarray  # Hessian entries of free pairs
+    w_r: np.ndarray  # rows / cols (free indexing) of the Hessian and Q entries kept
+    w_c: np.ndarray
+    jmask: np.ndarray  # Jacobian entries of free columns
+    jr: np.ndarray  # their rows
+    jc: np.ndarray  # their free columns
+    kkt: BorderedBandedKkt
+
+
+@dataclass
+class _Iterate:
+    v: np.ndarray  # all variables (x, s); fixed ones at their value
+    y: np.ndarray  # constraint multipliers (m,)
+    zl: np.ndarray  # bound multipliers (free variables)
+    zu: np.ndarray
+    mu: float
+    cv: np.ndarray  # c(v) (m,)
+    jv: np.ndarray  # Jacobian values (full pattern)
+    ev: dict  # the NLP's evaluation at v (for the Hessian)
+
+
+class _Stop(Exception):  # noqa: N818
+    """Ends a solve with an outcome (status, reason)."""
+
+    def __init__(self, status: SolverStatus, reason: str):
+        super().__init__(reason)
+        self.status, self.reason = status, reason
+
+
+class InteriorPointSolver:
+    """Built once from a :class:`docking.nlp.DockingNlp` (or an object with ``.nlp``, e.g.
+    the :class:`docking.ocp.DockingOcp`); re-reads its bounds and costs at each solve."""
+
+    def __init__(self, nlp: DockingNlp, tol: float = 1e-6, max_iter: int = 60):
+        nlp = getattr(nlp, "nlp", nlp)
+        self.nlp = nlp
+        n, m = nlp.n, nlp.m
+        self.n, self.m = n, m
+        lbg, ubg = nlp.constraint_bounds()
+        self.ineq = np.flatnonzero(lbg < ubg)  # rows with a slack
+        self.eq = np.flatnonzero(lbg == ubg)
+        self._lbg_eq = lbg[self.eq]
+        self.nv = n + len(self.ineq)
         self.tol, self.max_iter = tol, max_iter
-        # Jacobian pattern over (x, s): segment rows x (knot k, knot k+1, T); u r - s rows
-        rr = np.arange(self.m_def).reshape(N, NZ)
-        r_blk = np.broadcast_to(rr[:, :, None], (N, NZ, NKV))
-        c0 = np.broadcast_to(self.kidx[:-1, None, :], (N, NZ, NKV))
-        c1 = np.broadcast_to(self.kidx[1:, None, :], (N, NZ, NKV))
-        lat = self.m_def + np.arange(N)
-        self.jrows = np.concatenate([r_blk.ravel(), r_blk.ravel(), rr.ravel(), lat, lat, lat])
-        self.jcols = np.concatenate([c0.ravel(), c1.ravel(), np.full(self.m_def, self.tidx),
-                                     ocp._zidx[1:, U], ocp._zidx[1:, R], n + np.arange(N)])
-        # Hessian pattern: knot blocks, (k, k+1) blocks both ways, T row and column, u-r pairs
-        kk_r = np.broadcast_to(self.kidx[:, :, None], (N + 1, NKV, NKV))
-        kk_c = np.broadcast_to(self.kidx[:, None, :], (N + 1, NKV, NKV))
-        k1_r = np.broadcast_to(self.kidx[:-1, :, None], (N, NKV, NKV))
-        k1_c = np.broadcast_to(self.kidx[1:, None, :], (N, NKV, NKV))
-        kt = self.kidx.ravel()
-        self.hrows = np.concatenate([kk_r.ravel(), k1_r.ravel(), k1_c.ravel(), kt,
-                                     np.full(kt.size, self.tidx), [self.tidx],
-                                     ocp._zidx[1:, U], ocp._zidx[1:, R]])
-        self.hcols = np.concatenate([kk_c.ravel(), k1_c.ravel(), k1_r.ravel(),
-                                     np.full(kt.size, self.tidx), kt, [self.tidx],
-                                     ocp._zidx[1:, R], ocp._zidx[1:, U]])
+        ns = len(self.ineq)
+        self.jrows = np.concatenate([nlp.jac_rows, self.ineq])
+        self.jcols = np.concatenate([nlp.jac_cols, n + np.arange(ns)])
+        self._stage_lists()
         self.warm: _Warm | None = None
-        self.last_outcome: IpmOutcome | None = None  # of the last solve
-        self._pattern: tuple | None = None
-        self._bindings: tuple | None = None
+        self.last_outcome: NlpOutcome | None = None
+        self._pattern: tuple[_Pattern, np.ndarray] | None = None  # and the mask of Q's entries
         self.warm_mu = 1e-7  # initial barrier parameter of a warm start
         self.warm_push = 1e-5  # relative push of a warm start into the bounds
         self.semi_warm_mu = 1e-6  # initial barrier parameter of a warm start without multipliers
@@ -111,370 +158,426 @@ class InteriorPointSolver:
         self.restart_push = 1e-3
         self.jump_viol: float | None = 0.05  # initial scaled violation of a warm start above
         #   which it starts as a restart (None: never)
-        self.curv_kappa = 1e-10  # curvature test: d_t'W d_t >= kappa |d_t|^2
+        self.curv_kappa = CURV_KAPPA
 
-    # --- problem data ---------------------------------------------------------------------------
-    def _problem(self):
-        """Cost (Q, c) over x and bounds over (x, s), from the Drake program as it is now (the
-        bindings' variable indices are looked up once)."""
-        prog, ocp, n = self.ocp.prog, self.ocp, self.n
-        if self._bindings is None:
-            idx = lambda b: np.array(prog.FindDecisionVariableIndices(b.variables()))  # noqa: E731
-            self._bindings = ([(b, idx(b)) for b in prog.quadratic_costs()],
-                              [(b, idx(b)) for b in prog.linear_costs()],
-                              [(b, idx(b)) for b in (ocp.zbox, ocp.wbox, ocp.tbox)])
-        quad, lin, boxes = self._bindings
-        rr, cc, vv = [], [], []
-        c = np.zeros(n)
-        for cb, idx in quad:
-            Q = cb.evaluator().Q()
-            i, j = np.nonzero(Q)
-            rr.append(idx[i])
-            cc.append(idx[j])
-            vv.append(Q[i, j])
-            c[idx] += cb.evaluator().b()
-        for cb, idx in lin:
-            c[idx] += cb.evaluator().a()
-        Q = sps.csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))),
-                           shape=(n, n))
-        lb, ub = np.full(self.nv, -np.inf), np.full(self.nv, np.inf)
-        for b, idx in boxes:
-            lb[idx] = b.evaluator().lower_bound()
-            ub[idx] = b.evaluator().upper_bound()
-        a_lat = ocp.spec.lateral_accel_max
-        lb[n:], ub[n:] = -a_lat, a_lat
-        return Q, c, lb, ub
+    def _stage_lists(self) -> None:
+        """Variables (x then slacks), slacks and rows of every stage, and the border."""
+        nlp = self.nlp
+        slack_stage = nlp.row_stage[self.ineq]
+        var_stage = np.r_[nlp.var_stage, slack_stage]
+        n_st = int(np.max(nlp.row_stage)) + 2
+        self._st_vars = [np.flatnonzero(var_stage[:self.n] == k) for k in range(n_st)]
+        self._st_slacks = [self.n + np.flatnonzero(slack_stage == k) for k in range(n_st)]
+        self._st_rows = [np.flatnonzero(nlp.row_stage == k) for k in range(n_st)]
+        self._border = np.flatnonzero(var_stage == BORDER)
+        if len(self._border) != 1:
+            raise ValueError("the interior point needs exactly one border variable (T)")
 
-    def _split(self, x: np.ndarray):
-        kv = x[self.kidx] * self.ksc
-        return kv[:, :NZ], kv[:, NZ:], float(x[self.tidx] * self.scale[self.tidx])
-
-    def _constraints(self, v: np.ndarray, jac: bool):
-        """C(v) (m,) and, with ``jac``, the Jacobian values in the fixed pattern."""
-        z, w, T = self._split(v[:self.n])
-        ev = self.hs.evaluate(z, w, T, jac)
-        cv = np.r_[(ev["d"] / self.row_scale).ravel(), z[1:, U] * z[1:, R] - v[self.n:]]
-        if not jac:
-            return cv, None, ev
-        rs = (1.0 / self.row_scale)[None, :, None]
-        D0 = ev["D0"] * rs * self.ksc[:-1, None, :]
-        D1 = ev["D1"] * rs * self.ksc[1:, None, :]
-        DT = ev["DT"] / self.row_scale[None, :] * self.scale[self.tidx]
-        su, sr = self.ocp.sz[U], self.ocp.sz[R]
-        vals = np.concatenate([D0.ravel(), D1.ravel(), DT.ravel(), z[1:, R] * su,
-                               z[1:, U] * sr, -np.ones(self.N)])
-        return cv, vals, ev
-
-    def _hessian_values(self, ev: dict, y: np.ndarray) -> np.ndarray:
-        """Constraint part of the Lagrangian Hessian, values in the fixed pattern."""
-        N = self.N
-        lam_phys = y[:self.m_def].reshape(N, NZ) / self.row_scale[None, :]
-        Hkk, Hk1, HkT, HTT = self.hs.lagrangian_hessian(ev, lam_phys)
-        ks, sT = self.ksc, self.scale[self.tidx]
-        Hkk = Hkk * ks[:, :, None] * ks[:, None, :]
-        Hk1 = Hk1 * ks[:-1, :, None] * ks[1:, None, :]
-        HkT = (HkT * ks * sT).ravel()
-        lat = y[self.m_def:] * self.ocp.sz[U] * self.ocp.sz[R]
-        return np.concatenate([Hkk.ravel(), Hk1.ravel(), Hk1.ravel(), HkT, HkT,
-                               [HTT * sT * sT], lat, lat])
-
-    # --- the solve ------------------------------------------------------------------------------
     def _stage_order(self, pos: np.ndarray, nf: int) -> np.ndarray:
-        """KKT unknowns (free variables, then rows) in stage order: knot k's free variables, the
-        slack and the rows of segment k, ..., T last. In this order the KKT matrix is banded
-        (half-bandwidth ~ 3 knots' worth) except for T's row and column (the border)."""
-        order: list[int] = []
-        for k in range(self.N + 1):
-            order += [int(pos[i]) for i in self.kidx[k] if pos[i] >= 0]
-            if k < self.N:
-                if pos[self.n + k] >= 0:
-                    order.append(int(pos[self.n + k]))
-                order += list(nf + k * NZ + np.arange(NZ)) + [nf + self.m_def + k]
-        order.append(int(pos[self.tidx]))
-        return np.array(order)
+        """KKT unknowns (free variables, then rows) in stage order: stage k's free variables,
+        its slacks and its rows, ..., the border variable (T) last. In this order the KKT
+        matrix is banded (half-bandwidth ~ 3 knots' worth) except for T's row and column."""
+        parts = []
+        for vs, ss, rs in zip(self._st_vars, self._st_slacks, self._st_rows, strict=True):
+            for idx in (vs, ss):
+                p = pos[idx]
+                parts.append(p[p >= 0])
+            parts.append(nf + rs)
+        parts.append(pos[self._border])
+        return np.concatenate(parts).astype(int)
 
-    def _kkt_pattern(self, fixed: np.ndarray, Qc) -> tuple:
-        """Index maps of the KKT matrix on the free variables (fixed rows and columns drop out)
-        and its banded factorization object; cached while the fixed set stays the same."""
-        nf_all = self.nv
+    def _kkt_pattern(self, fixed: np.ndarray, Qc, key: tuple) -> tuple[_Pattern, np.ndarray]:
+        """Index maps of the KKT matrix [W + Sigma, J'; J, -delta_c] on the free variables."""
+        nlp, m = self.nlp, self.m
         free = np.flatnonzero(~fixed)
-        nf, m = len(free), self.m
-        pos = np.full(nf_all, -1)
+        nf = len(free)
+        pos = np.full(self.nv, -1)
         pos[free] = np.arange(nf)
-        hr, hc = pos[self.hrows], pos[self.hcols]
+        hr, hc = pos[nlp.hess_rows], pos[nlp.hess_cols]
         hmask = (hr >= 0) & (hc >= 0)
         jr, jc = self.jrows, pos[self.jcols]
         jmask = jc >= 0
         qr, qc = pos[Qc.row], pos[Qc.col]
         qmask = (qr >= 0) & (qc >= 0)
-        k_rows = np.concatenate([hr[hmask], qr[qmask], np.arange(nf), nf + jr[jmask], jc[jmask],
+        w_r, w_c = np.r_[hr[hmask], qr[qmask]], np.r_[hc[hmask], qc[qmask]]
+        k_rows = np.concatenate([w_r, np.arange(nf), nf + jr[jmask], jc[jmask],
                                  nf + np.arange(m)])
-        k_cols = np.concatenate([hc[hmask], qc[qmask], np.arange(nf), jc[jmask], nf + jr[jmask],
+        k_cols = np.concatenate([w_c, np.arange(nf), jc[jmask], nf + jr[jmask],
                                  nf + np.arange(m)])
         kkt = BorderedBandedKkt(k_rows, k_cols, self._stage_order(pos, nf))
-        return free, pos, hr, hc, hmask, jr, jc, jmask, qr, qc, qmask, kkt
+        return _Pattern(key, nf, hmask, w_r, w_c, jmask, jr[jmask], jc[jmask], kkt), qmask
 
+    # --- problem data ---------------------------------------------------------------------------
+    def _problem(self) -> _Problem:
+        """Cost and bounds over (x, s) from the NLP as it is now; the KKT pattern (cached)."""
+        nlp = self.nlp
+        cost = nlp.cost()
+        lbx, ubx = nlp.bounds()
+        lbg, ubg = nlp.constraint_bounds()
+        lb = np.r_[lbx, lbg[self.ineq]]
+        ub = np.r_[ubx, ubg[self.ineq]]
+        fixed = lb == ub
+        if np.any(fixed[self._border]):
+            raise ValueError("the interior-point solver needs a free manoeuvre time T")
+        Qc = cost.Q.tocoo()
+        key = (fixed.tobytes(), Qc.row.tobytes(), Qc.col.tobytes())
+        if self._pattern is None or self._pattern[0].key != key:
+            self._pattern = self._kkt_pattern(fixed, Qc, key)
+        pat, qmask = self._pattern
+        free = np.flatnonzero(~fixed)
+        lbf, ubf = lb[free], ub[free]
+        return _Problem(lb, ub, fixed, free, np.isfinite(lbf), np.isfinite(ubf), lbf, ubf,
+                        cost.Q, cost.c, Qc.data[qmask], pat)
+
+    def _constraints(self, v: np.ndarray, jac: bool):
+        """c(v) (m,): g_eq - lbg_eq and g_in - s; with ``jac`` the Jacobian values."""
+        nlp, n = self.nlp, self.n
+        g, vals, ev = nlp.constraints(v[:n], jac)
+        cv = g.copy()
+        cv[self.eq] -= self._lbg_eq
+        cv[self.ineq] -= v[n:]
+        if not jac:
+            return cv, None, None
+        return cv, np.r_[vals, -np.ones(len(self.ineq))], ev
+
+    def _objective(self, prob: _Problem, v: np.ndarray) -> float:
+        x = v[:self.n]
+        return float(0.5 * x @ (prob.Q @ x) + prob.c @ x)
+
+    def _barrier(self, prob: _Problem, vf: np.ndarray) -> float:
+        """-sum log(slack): +inf on a bound (such a trial point is rejected)."""
+        hl, hu = prob.hasl, prob.hasu
+        with np.errstate(divide="ignore", invalid="ignore"):
+            val = float(-np.sum(np.log(vf[hl] - prob.lbf[hl]))
+                        - np.sum(np.log(prob.ubf[hu] - vf[hu])))
+        return val if np.isfinite(val) else np.inf
+
+    # --- the solve ------------------------------------------------------------------------------
     def solve(self, x0: np.ndarray, warm: bool = False, time_limit: float | None = None,
-              max_iter: int | None = None, restart: bool = False) -> IpmOutcome:
+              max_iter: int | None = None, restart: bool = False) -> NlpOutcome:
         """Solve from x0 (scaled decision vector); ``warm`` starts with a small barrier
         parameter and the multipliers of the last converged solve (least-squares ones when
         there are none). ``restart``: a warm start that has failed once (typically the
         target jumped and the active bounds change: with a tiny barrier parameter the
         iterates jam against the old ones), again from x0 with a moderate barrier parameter
-        and push and without the stored multipliers. ``time_limit`` is CPU time (s). Never
-        raises for a numerical failure: see ``reason``."""
-        t_start = time.process_time()  # the time limit is on CPU time, like SNOPT's
-        n, nv, m = self.n, self.nv, self.m
+        and push and without the stored multipliers. ``time_limit`` (CPU s) is the real-time
+        mode; without it the result depends on the inputs only. Never raises for a
+        numerical failure: see ``status`` and ``reason``."""
+        t_start = time.process_time()
         max_iter = self.max_iter if max_iter is None else max_iter
-        Q, c, lb, ub = self._problem()
-        fixed = lb == ub
-        if fixed[self.tidx]:
-            raise ValueError("the interior-point solver needs a free manoeuvre time T")
-        Qc = Q.tocoo()
-        key = (fixed.tobytes(), Qc.row.tobytes(), Qc.col.tobytes())
-        if self._pattern is None or self._pattern[0] != key:
-            self._pattern = (key, self._kkt_pattern(fixed, Qc))
-        free, pos, hr, hc, hmask, jr, jc, jmask, qr, qc, qmask, kkt = self._pattern[1]
-        nf = len(free)
-        hasl = np.isfinite(lb[free])
-        hasu = np.isfinite(ub[free])
-        lbf, ubf = lb[free], ub[free]
-        qvals = Qc.data[qmask]
-        jrm, jcm = jr[jmask], jc[jmask]
-        w_r, w_c = np.r_[hr[hmask], qr[qmask]], np.r_[hc[hmask], qc[qmask]]
+        prob = self._problem()
+        self._times = [0.0, 0.0]  # eval, linalg (s)
+        it_ = self._initial_point(prob, x0, warm, restart)
+        restart = self._restarted
+        k = 0
+        try:
+            for k in range(max_iter + 1):
+                if time_limit is not None and time.process_time() - t_start > time_limit:
+                    # the iterate and its multipliers, to resume from (real-time iteration:
+                    # the next re-solve continues this one's work)
+                    self.warm = _Warm(it_.y.copy(), it_.zl.copy(), it_.zu.copy(), it_.mu)
+                    raise _Stop(SolverStatus.TIME_LIMIT,
+                                f"time limit of {time_limit:.3f} s reached")
+                res = self._residuals(prob, it_)
+                if res["err0"] <= self.tol:
+                    self.warm = _Warm(it_.y.copy(), it_.zl.copy(), it_.zu.copy())
+                    return self._outcome(it_, SolverStatus.CONVERGED, k, "converged", restart)
+                if k == max_iter:
+                    break
+                self._update_barrier(prob, it_, res)
+                step = self._newton_step(prob, it_, res)
+                self._line_search(prob, it_, step)
+        except _Stop as stop:
+            return self._outcome(it_, stop.status, k, stop.reason, restart)
+        return self._outcome(it_, SolverStatus.ITERATION_LIMIT, k,
+                             f"no convergence in {max_iter} interior-point iterations", restart)
 
-        # initial point: x0 with the slacks at u r, pushed strictly inside the bounds
+    def _outcome(self, it_: _Iterate, status: SolverStatus, k: int, reason: str,
+                 restart: bool) -> NlpOutcome:
+        self.last_outcome = NlpOutcome(it_.v[:self.n], status, k, self._times[0],
+                                       self._times[1], float(np.max(np.abs(it_.cv))), reason,
+                                       restarted=restart)
+        return self.last_outcome
+
+    def _eval(self, v: np.ndarray, jac: bool):
+        t0 = time.perf_counter()
+        out = self._constraints(v, jac)
+        self._times[0] += time.perf_counter() - t0
+        return out
+
+    # --- initial point (Section 3.6) ------------------------------------------------------------
+    def _initial_point(self, prob: _Problem, x0: np.ndarray, warm: bool,
+                       restart: bool) -> _Iterate:
+        """x0 with the slacks at g_in(x0), pushed strictly inside the bounds; multipliers and
+        barrier parameter of a warm start (the last solution's), a semi-warm one (a warm
+        start without stored multipliers, e.g. after an NLP solve: mu / slack and
+        least-squares y), a restart or a cold start (IPOPT's defaults: mu = 0.1, z = 1,
+        least-squares y). Sets ``_restarted``."""
+        n, nf = self.n, prob.pat.nf
         use_warm = (warm and not restart and self.warm is not None
-                    and self.warm.zl.shape == (nf,) and self.warm.y.shape == (m,))
-        v = np.empty(nv)
+                    and self.warm.zl.shape == (nf,) and self.warm.y.shape == (self.m,))
+        v = np.empty(self.nv)
         v[:n] = x0
-        z0, _, _ = self._split(x0)
-        v[n:] = z0[1:, U] * z0[1:, R]
-        v = np.where(fixed, lb, v)
+        v[n:] = 0.0
+        g0, _, _ = self.nlp.constraints(x0, False)
+        v[n:] = g0[self.ineq]
+        v = np.where(prob.fixed, prob.lb, v)
         resuming = use_warm and self.warm.mu is not None  # an unconverged iterate
         if warm and not restart and not resuming and self.jump_viol is not None:
             # a warm start far from feasible (the target or the start jumped): the active
             # bounds will change, which a tiny barrier parameter cannot follow (the steps are
             # cut to nothing by the fraction to the boundary): start as a restart
-            cv_start, _, _ = self._constraints(v, False)
-            restart = float(np.max(np.abs(cv_start))) > self.jump_viol
+            cv0, _, _ = self._eval(v, False)
+            restart = float(np.max(np.abs(cv0))) > self.jump_viol
+        self._restarted = restart
         use_warm = use_warm and not restart
-
-        def _out(*args, **kw) -> IpmOutcome:
-            self.last_outcome = IpmOutcome(*args, **kw, restarted=restart)
-            return self.last_outcome
-
-        # warm: the last solution's multipliers and a small barrier parameter; semi-warm (a
-        # warm start without stored multipliers, e.g. after an NLP solve): a small barrier
-        # parameter, bound multipliers mu / slack and least-squares constraint multipliers;
-        # cold: IPOPT's defaults (mu = 0.1, z = 1, least-squares y)
         semi = warm and not use_warm
-        push = (self.restart_push if restart else self.warm_push) if warm else 1e-2
-        vf = v[free]
-        width = np.where(hasl & hasu, ubf - lbf, np.inf)
-        pl = np.minimum(push * np.maximum(1.0, np.abs(lbf)), 0.49 * width)
-        pu = np.minimum(push * np.maximum(1.0, np.abs(ubf)), 0.49 * width)
-        vf = np.where(hasl, np.maximum(vf, lbf + pl), vf)
-        vf = np.where(hasu, np.minimum(vf, ubf - pu), vf)
-        v[free] = vf
-        mu = (self.warm_mu if use_warm and self.warm.mu is None else self.warm.mu if use_warm
-              else self.restart_mu if restart else self.semi_warm_mu if semi else 0.1)
+        push = (self.restart_push if restart else self.warm_push) if warm else KAPPA_1
+        vf = self._push_inside(prob, v[prob.free], push)
+        v[prob.free] = vf
+        mu = (self.warm.mu if resuming and not restart else self.warm_mu if use_warm
+              else self.restart_mu if restart else self.semi_warm_mu if semi else MU_INIT)
+        hasl, hasu = prob.hasl, prob.hasu
         y = None
         if use_warm:
             y = self.warm.y.copy()
             zl = np.where(hasl, np.maximum(self.warm.zl, 1e-2 * mu), 0.0)
             zu = np.where(hasu, np.maximum(self.warm.zu, 1e-2 * mu), 0.0)
         elif semi:
-            zl = np.where(hasl, mu / np.where(hasl, vf - lbf, 1.0), 0.0)
-            zu = np.where(hasu, mu / np.where(hasu, ubf - vf, 1.0), 0.0)
+            zl = np.where(hasl, mu / np.where(hasl, vf - prob.lbf, 1.0), 0.0)
+            zu = np.where(hasu, mu / np.where(hasu, prob.ubf - vf, 1.0), 0.0)
         else:
             zl = np.where(hasl, 1.0, 0.0)
             zu = np.where(hasu, 1.0, 0.0)
-
-        def objective(vv: np.ndarray) -> float:
-            x = vv[:n]
-            return float(0.5 * x @ (Q @ x) + c @ x)
-
-        def barrier(vf_: np.ndarray) -> float:
-            """-sum log(slack): +inf on a bound (such a trial point is rejected)."""
-            with np.errstate(divide="ignore", invalid="ignore"):
-                val = float(-np.sum(np.log(vf_[hasl] - lbf[hasl]))
-                            - np.sum(np.log(ubf[hasu] - vf_[hasu])))
-            return val if np.isfinite(val) else np.inf
-
-        def interior(vf_: np.ndarray, sl_: np.ndarray, su_: np.ndarray, tau_: float) -> bool:
-            return bool(np.all(vf_[hasl] - lbf[hasl] >= (1.0 - tau_) * sl_[hasl])
-                        and np.all(ubf[hasu] - vf_[hasu] >= (1.0 - tau_) * su_[hasu]))
-
-        t_ev = t_lin = 0.0
-        t0 = time.perf_counter()
-        cv, jv, ev = self._constraints(v, True)
-        t_ev += time.perf_counter() - t0
-        if y is None:  # least-squares multipliers: min |grad f + J'y - zl + zu|, via [I J'; J 0]
-            t0 = time.perf_counter()
-            y = np.zeros(m)
-            vals = np.concatenate([np.zeros(hmask.sum()), np.zeros(qmask.sum()), np.ones(nf),
-                                   jv[jmask], jv[jmask], np.zeros(m)])
-            if kkt.factor(vals):
-                gx0 = (Q @ v[:n] + c)
-                g0 = np.r_[gx0, np.zeros(nv - n)][free]
-                sol = kkt.solve(np.r_[-(g0 - zl + zu), np.zeros(m)])
-                if np.all(np.isfinite(sol)) and np.max(np.abs(sol[nf:])) <= 1e3:
-                    y = sol[nf:]
-            t_lin += time.perf_counter() - t0
+        cv, jv, ev = self._eval(v, True)
+        if y is None:
+            y = self._least_squares_multipliers(prob, v, jv, zl, zu)
+        it_ = _Iterate(v, y, zl, zu, mu, cv, jv, ev)
         theta0 = float(np.sum(np.abs(cv)))
-        theta_max = 1e4 * max(1.0, theta0)
-        theta_min = 1e-4 * max(1.0, theta0)
-        filt: list[tuple[float, float]] = []
-        last_shift = 0.0
-        short = 0
-        it = 0
-        for it in range(max_iter + 1):
-            if time_limit is not None and time.process_time() - t_start > time_limit:
-                # the iterate and its multipliers, to resume from (real-time iteration: the
-                # next re-solve continues this one's work)
-                self.warm = _Warm(y.copy(), zl.copy(), zu.copy(), mu)
-                return _out(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
-                                  f"time limit of {time_limit:.3f} s reached")
-            vf = v[free]
-            sl = np.where(hasl, vf - lbf, 1.0)
-            su = np.where(hasu, ubf - vf, 1.0)
-            gx = np.zeros(nv)
-            gx[:n] = Q @ v[:n] + c
-            jvm = jv[jmask]
-            Jty = np.bincount(jcm, weights=jvm * y[jrm], minlength=nf)  # J' y
-            gf = gx[free]
-            rd = gf + Jty - zl + zu
-            viol = float(np.max(np.abs(cv)))
-            s_d = max(100.0, (np.sum(np.abs(y)) + np.sum(zl) + np.sum(zu)) / (m + 2 * nf)) / 100
-            comp = np.max(np.r_[np.where(hasl, sl * zl, 0.0), np.where(hasu, su * zu, 0.0)])
-            err0 = max(float(np.max(np.abs(rd))) / s_d, viol, float(comp) / s_d)
-            if err0 <= self.tol:
-                self.warm = _Warm(y.copy(), zl.copy(), zu.copy())
-                return _out(v[:n], True, it, t_ev, t_lin, viol, "converged")
-            if it == max_iter:
+        self._theta_max = THETA_MAX_FACT * max(1.0, theta0)
+        self._theta_min = THETA_MIN_FACT * max(1.0, theta0)
+        self._filter: list[tuple[float, float]] = []
+        self._last_shift = 0.0
+        self._short = 0
+        return it_
+
+    @staticmethod
+    def _push_inside(prob: _Problem, vf: np.ndarray, push: float) -> np.ndarray:
+        lbf, ubf = prob.lbf, prob.ubf
+        width = np.where(prob.hasl & prob.hasu, ubf - lbf, np.inf)
+        pl = np.minimum(push * np.maximum(1.0, np.abs(lbf)), 0.49 * width)
+        pu = np.minimum(push * np.maximum(1.0, np.abs(ubf)), 0.49 * width)
+        vf = np.where(prob.hasl, np.maximum(vf, lbf + pl), vf)
+        return np.where(prob.hasu, np.minimum(vf, ubf - pu), vf)
+
+    def _least_squares_multipliers(self, prob: _Problem, v, jv, zl, zu) -> np.ndarray:
+        """y of min |grad f + J'y - zl + zu| via [I J'; J 0] (0 if not well defined)."""
+        t0 = time.perf_counter()
+        pat, nf, m = prob.pat, prob.pat.nf, self.m
+        y = np.zeros(m)
+        vals = np.concatenate([np.zeros(len(pat.w_r)), np.ones(nf), jv[pat.jmask],
+                               jv[pat.jmask], np.zeros(m)])
+        if pat.kkt.factor(vals):
+            g0 = self._gradient(prob, v)[prob.free]
+            sol = pat.kkt.solve(np.r_[-(g0 - zl + zu), np.zeros(m)])
+            if np.all(np.isfinite(sol)) and np.max(np.abs(sol[nf:])) <= MULT_LS_MAX:
+                y = sol[nf:]
+        self._times[1] += time.perf_counter() - t0
+        return y
+
+    def _gradient(self, prob: _Problem, v: np.ndarray) -> np.ndarray:
+        gx = np.zeros(self.nv)
+        gx[:self.n] = prob.Q @ v[:self.n] + prob.c
+        return gx
+
+    # --- optimality error and barrier update (Section 2.1) --------------------------------------
+    def _residuals(self, prob: _Problem, it_: _Iterate) -> dict:
+        """Slacks to the bounds, the dual residual and the scaled optimality error E_0."""
+        pat, vf = prob.pat, it_.v[prob.free]
+        sl = np.where(prob.hasl, vf - prob.lbf, 1.0)
+        su = np.where(prob.hasu, prob.ubf - vf, 1.0)
+        jvm = it_.jv[pat.jmask]
+        Jty = np.bincount(pat.jc, weights=jvm * it_.y[pat.jr], minlength=pat.nf)  # J' y
+        gf = self._gradient(prob, it_.v)[prob.free]
+        rd = gf + Jty - it_.zl + it_.zu
+        viol = float(np.max(np.abs(it_.cv)))
+        s_d = max(S_MAX, (np.sum(np.abs(it_.y)) + np.sum(it_.zl) + np.sum(it_.zu))
+                  / (self.m + 2 * pat.nf)) / S_MAX
+        comp = np.max(np.r_[np.where(prob.hasl, sl * it_.zl, 0.0),
+                            np.where(prob.hasu, su * it_.zu, 0.0)])
+        err0 = max(float(np.max(np.abs(rd))) / s_d, viol, float(comp) / s_d)
+        return {"sl": sl, "su": su, "jvm": jvm, "Jty": Jty, "gf": gf, "rd": rd, "viol": viol,
+                "s_d": s_d, "err0": err0}
+
+    def _update_barrier(self, prob: _Problem, it_: _Iterate, res: dict) -> None:
+        """Monotone decrease of mu while E_mu <= kappa_eps mu (possibly several times); a
+        new mu resets the filter."""
+        sl, su, s_d = res["sl"], res["su"], res["s_d"]
+        while it_.mu > self.tol / 10.0:
+            comp_mu = np.max(np.r_[np.where(prob.hasl, np.abs(sl * it_.zl - it_.mu), 0.0),
+                                   np.where(prob.hasu, np.abs(su * it_.zu - it_.mu), 0.0)])
+            err_mu = max(float(np.max(np.abs(res["rd"]))) / s_d, res["viol"],
+                         float(comp_mu) / s_d)
+            if err_mu > KAPPA_EPS * it_.mu:
                 break
-            # barrier update (possibly several times while the subproblem is solved)
-            while mu > self.tol / 10.0:
-                comp_mu = np.max(np.r_[np.where(hasl, np.abs(sl * zl - mu), 0.0),
-                                       np.where(hasu, np.abs(su * zu - mu), 0.0)])
-                err_mu = max(float(np.max(np.abs(rd))) / s_d, viol, float(comp_mu) / s_d)
-                if err_mu > 10.0 * mu:
+            it_.mu = max(self.tol / 10.0, min(KAPPA_MU * it_.mu, it_.mu ** THETA_MU))
+            self._filter = []
+
+    # --- Newton step with the inertia correction (Section 3.1) ----------------------------------
+    def _newton_step(self, prob: _Problem, it_: _Iterate, res: dict) -> dict:
+        """The primal-dual step (dx, dy, dzl, dzu) and its step bounds; W regularized by
+        delta_w until the curvature test holds."""
+        pat, nf, mu = prob.pat, prob.pat.nf, it_.mu
+        sl, su = res["sl"], res["su"]
+        t0 = time.perf_counter()
+        hv = self.nlp.lagrangian_hessian(it_.ev, it_.y)
+        self._times[0] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sig = np.where(prob.hasl, it_.zl / sl, 0.0) + np.where(prob.hasu, it_.zu / su, 0.0)
+        grad_b = (res["gf"] + res["Jty"] - np.where(prob.hasl, mu / sl, 0.0)
+                  + np.where(prob.hasu, mu / su, 0.0))
+        w_vals = np.r_[hv[pat.hmask], prob.qvals]  # the Hessian entries, for the test
+        sol = self._factor_with_inertia_correction(pat, w_vals, sig, res["jvm"], grad_b,
+                                                   np.r_[-grad_b, -it_.cv])
+        dx = sol[:nf]
+        dzl = np.where(prob.hasl, mu / sl - it_.zl - it_.zl / sl * dx, 0.0)
+        dzu = np.where(prob.hasu, mu / su - it_.zu + it_.zu / su * dx, 0.0)
+        self._times[1] += time.perf_counter() - t0
+        tau = max(TAU_MIN, 1.0 - mu)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a_max = min(1.0,
+                        float(np.min(np.where(prob.hasl & (dx < 0), -tau * sl / dx, np.inf))),
+                        float(np.min(np.where(prob.hasu & (dx > 0), tau * su / dx, np.inf))))
+            az = min(1.0, float(np.min(np.where(dzl < 0, -tau * it_.zl / dzl, np.inf))),
+                     float(np.min(np.where(dzu < 0, -tau * it_.zu / dzu, np.inf))))
+        return {"dx": dx, "dy": sol[nf:], "dzl": dzl, "dzu": dzu, "a_max": a_max, "az": az,
+                "tau": tau, "grad_b": grad_b, "sl": sl, "su": su}
+
+    def _factor_with_inertia_correction(self, pat: _Pattern, w_vals, sig, jvm, grad_b,
+                                        rhs) -> np.ndarray:
+        """Factor [W + Sigma + delta_w I, J'; J, -delta_c I] and solve for ``rhs``, raising
+        delta_w (first delta_w_0 or kappa_w^- x the last, then x kappa_w^+) until the
+        curvature along the tangential step d_t (J d_t = 0, the solution for (-grad, 0)) is
+        positive: the normal component may see negative curvature without harm (Chiang and
+        Zavala 2016)."""
+        nf, m, kkt = pat.nf, self.m, pat.kkt
+        shift = 0.0
+        while True:
+            vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(m, -DELTA_C)])
+            if not kkt.factor(vals):
+                raise _Stop(SolverStatus.SINGULAR, "singular KKT matrix")
+            sol = kkt.solve(rhs)
+            if not np.all(np.isfinite(sol)):
+                raise _Stop(SolverStatus.NUMERICAL, "non-finite step")
+            dt = kkt.solve(np.r_[-grad_b, np.zeros(m)])[:nf]
+            curv = (float(np.sum(w_vals * dt[pat.w_r] * dt[pat.w_c]))
+                    + float(dt @ ((sig + shift) * dt)))
+            if curv >= self.curv_kappa * float(dt @ dt) or float(dt @ dt) < 1e-24:
+                break
+            shift = (max(DELTA_W_0, KAPPA_W_MINUS * self._last_shift) if shift == 0.0
+                     else KAPPA_W_PLUS * shift)
+            if shift > DELTA_W_MAX:
+                raise _Stop(SolverStatus.SINGULAR, "the KKT matrix could not be convexified")
+        if shift > 0.0:
+            self._last_shift = shift
+        return sol
+
+    # --- filter line search (Section 2.3) -------------------------------------------------------
+    def _line_search(self, prob: _Problem, it_: _Iterate, step: dict) -> None:
+        """Backtracking from the fraction-to-the-boundary step on the filter of (theta, phi),
+        one second-order correction at the first trial; updates the iterate in place."""
+        dx, alpha = step["dx"], step["a_max"]
+        vf = it_.v[prob.free]
+        theta = float(np.sum(np.abs(it_.cv)))
+        phi = self._objective(prob, it_.v) + it_.mu * self._barrier(prob, vf)
+        dphi = float(step["grad_b"] @ dx)
+        t0 = time.perf_counter()
+        accepted = None
+        for ls in range(LS_MAX_TRIALS):
+            for vt, cvt in self._trial_points(prob, it_, step, alpha, ls == 0, theta):
+                f_type = self._acceptable(prob, it_, vt, cvt, alpha, theta, phi, dphi)
+                if f_type is not None:
+                    accepted = (vt, cvt, f_type)
                     break
-                mu = max(self.tol / 10.0, min(0.2 * mu, mu ** 1.5))
-                filt = []
-            tau = max(0.99, 1.0 - mu)
-            # Newton step on the primal-dual system, bound multipliers eliminated
-            t0 = time.perf_counter()
-            hv = self._hessian_values(ev, y)
-            t_ev += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            sig = np.where(hasl, zl / sl, 0.0) + np.where(hasu, zu / su, 0.0)
-            grad_b = gf + Jty - np.where(hasl, mu / sl, 0.0) + np.where(hasu, mu / su, 0.0)
-            rhs = -np.r_[grad_b, cv]
-            shift = 0.0
-            w_vals = np.r_[hv[hmask], qvals]  # the Hessian entries, for the curvature test
-            while True:
-                vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(m, -1e-9)])
-                if not kkt.factor(vals):
-                    return _out(v[:n], False, it, t_ev, t_lin, viol,
-                                      "singular KKT matrix")
-                sol = kkt.solve(rhs)
-                if not np.all(np.isfinite(sol)):
-                    return _out(v[:n], False, it, t_ev, t_lin, viol, "non-finite step")
-                dx = sol[:nf]
-                # curvature along the tangential component d_t of the step (J d_t = 0, the
-                # solution for the right-hand side (-grad, 0)): the normal component may see
-                # negative curvature without harm (Chiang and Zavala 2016)
-                dt = kkt.solve(np.r_[-grad_b, np.zeros(m)])[:nf]
-                curv = (float(np.sum(w_vals * dt[w_r] * dt[w_c]))
-                        + float(dt @ ((sig + shift) * dt)))
-                if curv >= self.curv_kappa * float(dt @ dt) or float(dt @ dt) < 1e-24:
-                    break
-                # IPOPT's rule: start from a third of the last shift that worked, then x8
-                shift = max(1e-4, last_shift / 3.0) if shift == 0.0 else 8.0 * shift
-                if shift > 1e8:
-                    return _out(v[:n], False, it, t_ev, t_lin, viol,
-                                      "the KKT matrix could not be convexified")
-            if shift > 0.0:
-                last_shift = shift
-            dy = sol[nf:]
-            dzl = np.where(hasl, mu / sl - zl - zl / sl * dx, 0.0)
-            dzu = np.where(hasu, mu / su - zu + zu / su * dx, 0.0)
-            t_lin += time.perf_counter() - t0
-            # fraction to the boundary
-            with np.errstate(divide="ignore", invalid="ignore"):
-                a_max = min(1.0, float(np.min(np.where(hasl & (dx < 0), -tau * sl / dx, np.inf))),
-                            float(np.min(np.where(hasu & (dx > 0), tau * su / dx, np.inf))))
-                az = min(1.0, float(np.min(np.where(dzl < 0, -tau * zl / dzl, np.inf))),
-                         float(np.min(np.where(dzu < 0, -tau * zu / dzu, np.inf))))
-            # filter line search on (theta = |c|_1, phi = barrier objective), one second-order
-            # correction (Waechter and Biegler's algorithm, without the restoration phase)
-            theta = float(np.sum(np.abs(cv)))
-            phi = objective(v) + mu * barrier(vf)
-            dphi = float(grad_b @ dx)
-            alpha, accepted, f_type = a_max, False, False
-            t0 = time.perf_counter()
-            for ls in range(14):
-                vt = v.copy()
-                vt[free] = vf + alpha * dx
-                cvt, _, _ = self._constraints(vt, False)
-                trials = [(vt, cvt)]
-                if ls == 0:
-                    th_t = float(np.sum(np.abs(cvt)))
-                    if th_t >= theta:  # second-order correction
-                        s2 = kkt.solve(np.r_[np.zeros(nf), -cvt])
-                        if np.all(np.isfinite(s2)):
-                            vs = v.copy()
-                            vs[free] = vf + alpha * dx + s2[:nf]
-                            if interior(vs[free], sl, su, tau):
-                                cvs, _, _ = self._constraints(vs, False)
-                                trials.append((vs, cvs))
-                for vt_, cvt_ in trials:
-                    th_t = float(np.sum(np.abs(cvt_)))
-                    ph_t = objective(vt_) + mu * barrier(vt_[free])
-                    if not np.isfinite(ph_t) or th_t > theta_max:
-                        continue
-                    if any(th_t >= fth and ph_t >= fph for fth, fph in filt):
-                        continue
-                    switching = (theta <= theta_min and dphi < 0.0
-                                 and alpha * (-dphi) ** 2.3 > theta ** 1.1)
-                    if switching:
-                        if ph_t <= phi + 1e-4 * alpha * dphi:
-                            vt, cvt, accepted, f_type = vt_, cvt_, True, True
-                            break
-                    elif th_t <= (1.0 - 1e-5) * theta or ph_t <= phi - 1e-8 * theta:
-                        vt, cvt, accepted = vt_, cvt_, True
-                        break
-                if accepted:
-                    break
-                alpha *= 0.5
-                if alpha < 1e-9:
-                    break
-            t_ev += time.perf_counter() - t0
-            if not accepted:
-                return _out(v[:n], False, it, t_ev, t_lin, viol,
-                                  "line search failed (the filter rejected every trial step)")
-            if not f_type:
-                filt.append(((1.0 - 1e-5) * theta, phi - 1e-8 * theta))
-            short = short + 1 if alpha < 1e-3 else 0
-            if short >= 5:  # stalled: IPOPT would enter its restoration phase, we give up
-                return _out(v[:n], False, it, t_ev, t_lin, viol,
-                                  "stalled (5 steps shorter than 1e-3 in a row)")
-            v = vt
-            y = y + alpha * dy
-            zl = zl + az * dzl
-            zu = zu + az * dzu
-            # keep the bound multipliers within a factor of their primal-dual values
-            sl = np.where(hasl, v[free] - lbf, 1.0)
-            su = np.where(hasu, ubf - v[free], 1.0)
-            zl = np.where(hasl, np.clip(zl, mu / (1e10 * sl), 1e10 * mu / sl), 0.0)
-            zu = np.where(hasu, np.clip(zu, mu / (1e10 * su), 1e10 * mu / su), 0.0)
-            t0 = time.perf_counter()
-            cv, jv, ev = self._constraints(v, True)
-            t_ev += time.perf_counter() - t0
-        return _out(v[:n], False, it, t_ev, t_lin, float(np.max(np.abs(cv))),
-                          f"no convergence in {max_iter} interior-point iterations")
+            if accepted is not None:
+                break
+            alpha *= 0.5
+            if alpha < ALPHA_MIN:
+                break
+        self._times[0] += time.perf_counter() - t0
+        if accepted is None:
+            raise _Stop(SolverStatus.LINE_SEARCH_FAILED,
+                        "line search failed (the filter rejected every trial step)")
+        vt, cvt, f_type = accepted
+        if not f_type:
+            self._filter.append(((1.0 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta))
+        self._short = self._short + 1 if alpha < STALL_ALPHA else 0
+        if self._short >= STALL_STEPS:  # IPOPT would enter its restoration phase
+            raise _Stop(SolverStatus.STALLED,
+                        f"stalled ({STALL_STEPS} steps shorter than {STALL_ALPHA:g} in a row)")
+        self._accept(prob, it_, step, vt, alpha)
+
+    def _trial_points(self, prob: _Problem, it_: _Iterate, step: dict, alpha: float,
+                      first: bool, theta: float):
+        """The trial point at alpha and, at the first trial when it does not reduce theta,
+        the second-order correction of it (if it stays interior)."""
+        vf, dx = it_.v[prob.free], step["dx"]
+        vt = it_.v.copy()
+        vt[prob.free] = vf + alpha * dx
+        cvt, _, _ = self._constraints(vt, False)
+        yield vt, cvt
+        if not first or float(np.sum(np.abs(cvt))) < theta:
+            return
+        s2 = prob.pat.kkt.solve(np.r_[np.zeros(prob.pat.nf), -cvt])
+        if not np.all(np.isfinite(s2)):
+            return
+        vs = it_.v.copy()
+        vs[prob.free] = vf + alpha * dx + s2[:prob.pat.nf]
+        if self._interior(prob, vs[prob.free], step["sl"], step["su"], step["tau"]):
+            cvs, _, _ = self._constraints(vs, False)
+            yield vs, cvs
+
+    @staticmethod
+    def _interior(prob: _Problem, vf, sl, su, tau) -> bool:
+        hl, hu = prob.hasl, prob.hasu
+        return bool(np.all(vf[hl] - prob.lbf[hl] >= (1.0 - tau) * sl[hl])
+                    and np.all(prob.ubf[hu] - vf[hu] >= (1.0 - tau) * su[hu]))
+
+    def _acceptable(self, prob: _Problem, it_: _Iterate, vt, cvt, alpha, theta, phi,
+                    dphi) -> bool | None:
+        """None: rejected; True: accepted as an f-type step (switching condition and Armijo);
+        False: accepted by sufficient decrease of theta or phi (the filter grows)."""
+        th_t = float(np.sum(np.abs(cvt)))
+        ph_t = self._objective(prob, vt) + it_.mu * self._barrier(prob, vt[prob.free])
+        if not np.isfinite(ph_t) or th_t > self._theta_max:
+            return None
+        if any(th_t >= fth and ph_t >= fph for fth, fph in self._filter):
+            return None
+        switching = (theta <= self._theta_min and dphi < 0.0
+                     and alpha * (-dphi) ** S_PHI > DELTA_SWITCH * theta ** S_THETA)
+        if switching:
+            return True if ph_t <= phi + ETA_PHI * alpha * dphi else None
+        if th_t <= (1.0 - GAMMA_THETA) * theta or ph_t <= phi - GAMMA_PHI * theta:
+            return False
+        return None
+
+    def _accept(self, prob: _Problem, it_: _Iterate, step: dict, vt: np.ndarray,
+                alpha: float) -> None:
+        """Take the step: primal and y by alpha, bound multipliers by their own step, kept
+        within kappa_sigma of their primal-dual values; re-evaluate with the Jacobian."""
+        mu = it_.mu
+        it_.v = vt
+        it_.y = it_.y + alpha * step["dy"]
+        zl = it_.zl + step["az"] * step["dzl"]
+        zu = it_.zu + step["az"] * step["dzu"]
+        vf = vt[prob.free]
+        sl = np.where(prob.hasl, vf - prob.lbf, 1.0)
+        su = np.where(prob.hasu, prob.ubf - vf, 1.0)
+        it_.zl = np.where(prob.hasl, np.clip(zl, mu / (KAPPA_SIGMA * sl), KAPPA_SIGMA * mu / sl),
+                          0.0)
+        it_.zu = np.where(prob.hasu, np.clip(zu, mu / (KAPPA_SIGMA * su), KAPPA_SIGMA * mu / su),
+                          0.0)
+        it_.cv, it_.jv, it_.ev = self._eval(vt, True)
 
 
 class BorderedBandedKkt:
@@ -533,4 +636,4 @@ class BorderedBandedKkt:
         return out
 
 
-__all__ = ["InteriorPointSolver", "IpmOutcome"]
+__all__ = ["BorderedBandedKkt", "InteriorPointSolver", "IpmOutcome", "IpmStatus"]

@@ -61,7 +61,8 @@ from docking.dynamics import (
     Y,
     vehicle_dynamics,
 )
-from docking.guess import engagement_pose, kinematic_guess, reachability
+from docking.guess import engagement_pose, kinematic_guess, reach_limit, reachability
+from docking.nlp import DockingNlp, SolverStatus
 from models.errors import RlpfDockError
 from models.frames import Pose2, wrap_angle
 from models.vehicle import VehicleSpec
@@ -87,6 +88,62 @@ class PlanStatus(StrEnum):
     LIMIT_VIOLATION = "limit_violation"
     INACCURATE = "inaccurate"  # the collocation error estimate exceeds the docking tolerance
     TARGET_MISSED = "target_missed"  # soft terminal pose: the plan ends too far from it
+    TIME_LIMIT = "time_limit"  # real-time mode: stopped by the CPU-time limit (resumable)
+    UNREACHABLE = "unreachable"  # near the edge of reachability: no plan, the reason names
+    #   the binding limit (turn radius, lateral offset)
+
+
+# solver outcome -> plan status (a converged solve is SUCCESS until a plan check fails)
+PLAN_STATUS = {
+    SolverStatus.CONVERGED: PlanStatus.SUCCESS,
+    SolverStatus.ITERATION_LIMIT: PlanStatus.ITERATION_LIMIT,
+    SolverStatus.TIME_LIMIT: PlanStatus.TIME_LIMIT,
+    SolverStatus.INFEASIBLE: PlanStatus.INFEASIBLE,
+    SolverStatus.LINE_SEARCH_FAILED: PlanStatus.SOLVER_FAILED,
+    SolverStatus.STALLED: PlanStatus.SOLVER_FAILED,
+    SolverStatus.SINGULAR: PlanStatus.SOLVER_FAILED,
+    SolverStatus.NUMERICAL: PlanStatus.SOLVER_FAILED,
+    SolverStatus.FAILED: PlanStatus.SOLVER_FAILED,
+}
+# failed cold plans that are UNREACHABLE when the geometry is near the edge of reachability
+UNREACHABLE_CANDIDATES = (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
+                          PlanStatus.SOLVER_FAILED, PlanStatus.LIMIT_VIOLATION,
+                          PlanStatus.INACCURATE)
+# solve methods: the solvers of the NLP interface (docking.nlp) and "nlp", Drake's
+# SNOPT / IPOPT (quasi-Newton) on the MathematicalProgram (``OcpSettings.solver``)
+INTERFACE_METHODS = ("ipm", "ipopt_exact")
+METHODS = (*INTERFACE_METHODS, "nlp")
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """Options of one :meth:`DockingOcp.solve` call (None: the settings' value).
+
+    ``method``: "ipopt_exact" (IPOPT with exact Hessians, :mod:`docking.casadi_ipopt`),
+    "ipm" (the hand-written interior point, :mod:`docking.ipm`) or "nlp" (Drake's SNOPT /
+    IPOPT); ``max_iter``: the iteration budget of each attempt (deterministic);
+    ``time_limit``: CPU s over all attempts, the real-time mode (None: no time limit, the
+    result depends on the inputs only); ``fallback``: to the Drake NLP solver when the
+    interface solver fails."""
+
+    method: str | None = None
+    max_iter: int | None = None
+    time_limit: float | None = None
+    fallback: bool | None = None
+
+
+@dataclass(frozen=True)
+class _Request:
+    """One solve's data: pallet, start (11), engagement pose, end (x, y, psi, u), warm,
+    soft terminal and its weights (3)."""
+
+    pallet: Pose2
+    z0: np.ndarray
+    target: Pose2
+    end: np.ndarray
+    warm: bool
+    soft: bool
+    w_end: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -189,6 +246,7 @@ class DockingPlan:
     end_miss: tuple[float, float] = (0.0, 0.0)  # m, rad: last knot off the engagement pose
     soft_terminal: bool = False  # the engagement pose was a penalty (end_miss within the
     #   settings' terminal_tol_*), not an equality
+    solver_status: SolverStatus | None = None  # the interface solver's last outcome
 
     @property
     def success(self) -> bool:
@@ -232,9 +290,9 @@ class DockingOcp:
         if int(st.knots) != st.knots or st.knots < 4 or st.knots > 400:
             raise DockingInputError(f"knots must be an integer in [4, 400], got {st.knots}")
         for name in ("cold_method", "warm_method"):
-            if getattr(st, name) not in ("ipm", "nlp"):
+            if getattr(st, name) not in METHODS:
                 raise DockingInputError(
-                    f"{name} must be 'ipm' or 'nlp', got {getattr(st, name)!r}")
+                    f"{name} must be one of {METHODS}, got {getattr(st, name)!r}")
         if st.start_unmeasured not in ("given", "plan"):
             raise DockingInputError(
                 f"start_unmeasured must be 'given' or 'plan', got {st.start_unmeasured!r}")
@@ -258,7 +316,9 @@ class DockingOcp:
         self._last: DockingPlan | None = None
         # a warm re-solve stopped by its time limit: its iterate is the next warm start
         self._resume: DockingPlan | None = None
-        self._ipm = None  # the exact-Hessian interior-point solver, built on first use
+        self.nlp = DockingNlp(self)  # the problem interface its solvers see
+        self._solvers: dict = {}  # solvers of self.nlp by method, built on first use
+        self._notes: list[str] = []  # the last interface solve's attempts (for a fallback)
         self.python_time = 0.0
         self.n_evals = 0
         self.ipm_time_limit: float | None = None  # s, CPU-time budget of the interior point
@@ -483,9 +543,13 @@ class DockingOcp:
 
     def solve(self, start, pallet: Pose2 | tuple | np.ndarray, *,
               weights: OcpWeights | None = None, warm_start: bool = True,
-              guess: tuple[np.ndarray, np.ndarray, float] | None = None) -> DockingPlan:
+              guess: tuple[np.ndarray, np.ndarray, float] | None = None,
+              options: SolveOptions | None = None) -> DockingPlan:
         """Plan from ``start`` (4 or 11 numbers in R) to the pallet X_RP; never raises for an
-        infeasible target (see :class:`PlanStatus`), raises DockingInputError for bad input."""
+        infeasible target (see :class:`PlanStatus`), raises DockingInputError for bad input.
+        ``options`` (per call, as Drake's ``Solve(prog, x0, solver_options)``): method,
+        iteration budget, real-time limit, fallback; None: the settings' and the attributes
+        ``ipm_time_limit`` / ``nlp_fallback``."""
         z0 = self.full_start(start)
         try:
             pal = pallet if isinstance(pallet, Pose2) else Pose2.from_array(pallet)
@@ -493,33 +557,64 @@ class DockingOcp:
             raise DockingInputError(str(e)) from e
         if weights is not None:
             self.set_weights(weights)
-        sp, st, N = self.spec, self.settings, self.N
-        target = engagement_pose(pal, sp, st.standoff)
-        psi_t = z0[PSI] + float(wrap_angle(target.yaw - z0[PSI]))
-        empty = np.zeros((0, NZ))
-
-        def failed(status: PlanStatus, reason: str, **kw) -> DockingPlan:
-            d = dict(t=np.zeros(0), z=empty, w=np.zeros((0, NU)), T=float("nan"), cost={},
-                     pallet=pal, start=z0, target=target, solver=st.solver, solve_time=0.0,
-                     python_time=0.0, settings=asdict(st))
-            d.update(kw)
-            return DockingPlan(status=status, reason=reason, **d)
-
-        code, why = reachability(z0, target, sp)
+        st = self.settings
+        target = engagement_pose(pal, self.spec, st.standoff)
+        code, why = reachability(z0, target, self.spec)
         if code is not None:
-            return failed(PlanStatus(code), why)
+            return self._failed_plan(PlanStatus(code), why, pal, z0, target)
         warm = guess is None and warm_start and self._last is not None and self._last.success
+        psi_t = z0[PSI] + float(wrap_angle(target.yaw - z0[PSI]))
         end = np.array([target.x, target.y, psi_t, st.entry_speed])
         if warm:
             zg, wg, Tg = self._shifted_guess(self._resume or self._last, z0, end)
             if st.start_unmeasured == "plan":
                 z0 = z0.copy()
                 z0[[V, FYR, FYFR, FYFL]] = zg[0, [V, FYR, FYFR, FYFL]]
-        # bounds: path limits, measured start on knot 0, engagement on knot N
+        soft = st.terminal == "soft" or (st.terminal == "soft_warm" and warm)
+        req = _Request(pal, z0, target, end, warm, soft, self._set_bounds(z0, end, soft))
+        opts = self._resolve_options(options, warm)
+        if guess is not None:
+            x0 = self._vector(req, *guess)
+        elif warm:
+            x0 = self._vector(req, zg, wg, Tg)
+        else:
+            x0 = self._kinematic_vector(req, st.cold_guess_speeds[0])
+        kinematic = None if guess is not None or warm else st.cold_guess_speeds
+        plan = None
+        if opts.method in INTERFACE_METHODS:
+            plan = self._solve_interface(opts, req, x0, kinematic)
+            if plan.success or not opts.fallback:
+                return self._classify_unreachable(plan, req)
+        plan = self._solve_nlp(req, x0, plan)
+        return self._classify_unreachable(plan, req)
+
+    def _resolve_options(self, options: SolveOptions | None, warm: bool) -> SolveOptions:
+        st = self.settings
+        o = options or SolveOptions()
+        method = o.method or (st.warm_method if warm else st.cold_method)
+        if method not in METHODS:
+            raise DockingInputError(f"method must be one of {METHODS}, got {method!r}")
+        max_iter = o.max_iter if o.max_iter is not None else (
+            st.ipm_max_iter if warm else st.ipm_cold_max_iter)
+        time_limit = o.time_limit if options is not None else self.ipm_time_limit
+        fallback = o.fallback if o.fallback is not None else self.nlp_fallback
+        return SolveOptions(method, int(max_iter), time_limit, bool(fallback))
+
+    def _failed_plan(self, status: PlanStatus, reason: str, pal: Pose2, z0: np.ndarray,
+                     target: Pose2) -> DockingPlan:
+        return DockingPlan(status=status, reason=reason, t=np.zeros(0), z=np.zeros((0, NZ)),
+                           w=np.zeros((0, NU)), T=float("nan"), cost={}, pallet=pal, start=z0,
+                           target=target, solver=self.settings.solver, solve_time=0.0,
+                           python_time=0.0, settings=asdict(self.settings))
+
+    def _set_bounds(self, z0: np.ndarray, end: np.ndarray, soft: bool) -> np.ndarray:
+        """Bounds of the program for this request (path limits, the measured start on knot 0,
+        the engagement pose on knot N, or its penalty when ``soft``); returns the penalty
+        weights (3,) of x, y, psi (zeros: hard)."""
+        st, N = self.settings, self.N
         zlb, zub = self._path_state_bounds(z0)
         zlb[0, :NX] = zub[0, :NX] = z0
         zlb[0, S] = zub[0, S] = 0.0
-        soft = st.terminal == "soft" or (st.terminal == "soft_warm" and warm)
         w_end = (np.array([st.terminal_weight_pos, st.terminal_weight_pos,
                            st.terminal_weight_yaw]) if soft else np.zeros(3))
         if soft:  # w (z - end)^2 in the scaled variables x = z / sz
@@ -531,166 +626,191 @@ class DockingOcp:
         else:
             self.end_cost.evaluator().UpdateCoefficients(np.zeros((3, 3)), np.zeros(3), 0.0)
             zlb[N, [X, Y, PSI, U]] = zub[N, [X, Y, PSI, U]] = end
-        zlb[N, DELTA] = zub[N, DELTA] = 0.0
-        zlb[N, VDELTA] = zub[N, VDELTA] = 0.0
-        if st.steady_end != "none":
-            for i in ((V, R) if st.steady_end == "rates" else (V, R, FYR, FYFR, FYFL)):
-                zlb[N, i] = zub[N, i] = 0.0
+        steady = {"none": (), "rates": (V, R), "full": (V, R, FYR, FYFR, FYFL)}[st.steady_end]
+        for i in (DELTA, VDELTA, *steady):
+            zlb[N, i] = zub[N, i] = 0.0
         self.zbox.evaluator().set_bounds((zlb / self.sz).ravel(), (zub / self.sz).ravel())
-        # initial guesses: the given one, the shifted last plan, or kinematic paths (a cold
-        # interior-point solve that fails tries the slower ones of cold_guess_speeds next)
-        def vector(zg: np.ndarray, wg: np.ndarray, Tg: float) -> np.ndarray:
-            zg = zg.copy()
-            zg[0, :NX], zg[0, S] = z0, 0.0
-            x = np.zeros(self.prog.num_vars())
-            self.prog.SetDecisionVariableValueInVector(self.Zv, zg / self.sz, x)
-            self.prog.SetDecisionVariableValueInVector(self.Wv, wg / self.sw, x)
-            self.prog.SetDecisionVariableValueInVector(
-                self.Tv, np.array([float(np.clip(Tg, st.t_min, st.t_max)) / self.sT]), x)
-            return x
+        return w_end
 
-        def kinematic(frac: float) -> np.ndarray:
-            return vector(*kinematic_guess(
-                z0, Pose2(end[0], end[1], psi_t), st.entry_speed, sp, self.params, N,
-                speed_cap=frac * sp.docking_speed_max,
-                speed_floor=min(st.u_min, st.entry_speed)))
+    def _vector(self, req: _Request, zg: np.ndarray, wg: np.ndarray, Tg: float) -> np.ndarray:
+        """The scaled decision vector of a guess (knot 0 replaced by the measured start)."""
+        st = self.settings
+        zg = zg.copy()
+        zg[0, :NX], zg[0, S] = req.z0, 0.0
+        x = np.zeros(self.prog.num_vars())
+        self.prog.SetDecisionVariableValueInVector(self.Zv, zg / self.sz, x)
+        self.prog.SetDecisionVariableValueInVector(self.Wv, wg / self.sw, x)
+        self.prog.SetDecisionVariableValueInVector(
+            self.Tv, np.array([float(np.clip(Tg, st.t_min, st.t_max)) / self.sT]), x)
+        return x
 
-        if guess is not None:
-            x0 = vector(*guess)
-        elif warm:
-            x0 = vector(zg, wg, Tg)
-        else:
-            x0 = kinematic(st.cold_guess_speeds[0])
-        wts = self.weights
+    def _kinematic_vector(self, req: _Request, frac: float) -> np.ndarray:
+        """The kinematic guess cruising at ``frac`` of the docking speed limit."""
+        st, sp = self.settings, self.spec
+        e = req.end
+        return self._vector(req, *kinematic_guess(
+            req.z0, Pose2(e[0], e[1], e[2]), st.entry_speed, sp, self.params, self.N,
+            speed_cap=frac * sp.docking_speed_max, speed_floor=min(st.u_min, st.entry_speed)))
+
+    def _make_plan(self, xv: np.ndarray, req: _Request, status: PlanStatus, reason: str,
+                   method: str, python_time: float, info: int | None = None) -> DockingPlan:
+        """The plan of a solution vector, with its cost parts; then :meth:`_check_plan`."""
+        N, sp, wts, st = self.N, self.spec, self.weights, self.settings
+        zs = xv[self._zidx] * self.sz
+        ws = xv[self._widx] * self.sw
+        T = float(xv[self._tidx] * self.sT)
         qn = self._foh_quadratic()
+        cost = {"time": wts.w_time * T, "distance": wts.w_dist * float(zs[N, S]),
+                "steer": float(wts.w_steer * ws[:, VDCMD] @ qn @ ws[:, VDCMD]),
+                "drive": float(wts.w_drive * (ws[:, FX] / sp.mass) @ qn @ (ws[:, FX] / sp.mass))}
+        miss = zs[N, [X, Y, PSI]] - req.end[:3]
+        if req.soft:
+            cost["terminal"] = float(np.sum(req.w_end * miss ** 2))
+        cost = {"J": sum(cost.values()), **cost}
+        plan = DockingPlan(status=status, reason=reason, t=np.linspace(0.0, T, N + 1), z=zs,
+                           w=ws, T=T, cost=cost, pallet=req.pallet, start=req.z0,
+                           target=req.target, solver=method, solve_time=0.0,
+                           python_time=python_time, solver_info=info, warm=req.warm,
+                           settings=asdict(st))
+        plan.end_miss = (float(np.hypot(miss[0], miss[1])), float(abs(miss[2])))
+        plan.soft_terminal = req.soft
+        if plan.success:
+            self._check_plan(plan)
+        return plan
 
-        def make_plan(xv: np.ndarray, status: PlanStatus, reason: str, method: str,
-                      solve_time: float, python_time: float, info: int | None) -> DockingPlan:
-            zs = xv[self._zidx] * self.sz
-            ws = xv[self._widx] * self.sw
-            T = float(xv[self._tidx] * self.sT)
-            cost = {"time": wts.w_time * T, "distance": wts.w_dist * float(zs[N, S]),
-                    "steer": float(wts.w_steer * ws[:, VDCMD] @ qn @ ws[:, VDCMD]),
-                    "drive": float(wts.w_drive * (ws[:, FX] / sp.mass) @ qn
-                                   @ (ws[:, FX] / sp.mass))}
-            miss = zs[N, [X, Y, PSI]] - end[:3]
-            if soft:
-                cost["terminal"] = float(np.sum(w_end * miss ** 2))
-            cost = {"J": sum(cost.values()), **cost}
-            plan = DockingPlan(status=status, reason=reason, t=np.linspace(0.0, T, N + 1),
-                               z=zs, w=ws, T=T, cost=cost, pallet=pal, start=z0, target=target,
-                               solver=method, solve_time=solve_time, python_time=python_time,
-                               solver_info=info, warm=warm, settings=asdict(st))
-            plan.end_miss = (float(np.hypot(miss[0], miss[1])), float(abs(miss[2])))
-            plan.soft_terminal = soft
-            if plan.success and (plan.end_miss[0] > st.terminal_tol_pos
-                                 or plan.end_miss[1] > st.terminal_tol_yaw):
-                plan.status = PlanStatus.TARGET_MISSED
-                plan.reason = (f"the plan ends {plan.end_miss[0] * 100:.1f} cm / "
-                               f"{np.degrees(plan.end_miss[1]):.2f} deg from the engagement "
-                               f"pose (soft terminal; limits {st.terminal_tol_pos * 100:.1f} "
-                               f"cm / {np.degrees(st.terminal_tol_yaw):.2f} deg): not reachable "
-                               f"from this start")
-            if plan.success:
-                viol, what = self.check_limits(plan)
-                plan.max_violation = viol
-                if what:
-                    plan.status, plan.reason = PlanStatus.LIMIT_VIOLATION, what
-            if plan.success:
-                epos, eyaw = self.estimate_end_error(plan)
-                plan.end_error_estimate = (epos, eyaw)
-                if epos > st.accuracy_pos or eyaw > st.accuracy_yaw:
-                    plan.status = PlanStatus.INACCURATE
-                    plan.reason = (
-                        f"collocation error too large: the integrated inputs would end about "
-                        f"{epos * 100:.1f} cm / {np.degrees(eyaw):.2f} deg from the engagement "
-                        f"pose (limits {st.accuracy_pos * 100:.1f} cm / "
-                        f"{np.degrees(st.accuracy_yaw):.2f} deg); use more knots")
-            return plan
+    def _check_plan(self, plan: DockingPlan) -> None:
+        """The checks of a converged plan, in turn: the soft terminal's miss (TARGET_MISSED),
+        the limits between the knots (LIMIT_VIOLATION), the integrated end error
+        (INACCURATE). Sets status and reason of the first that fails."""
+        st = self.settings
+        if plan.end_miss[0] > st.terminal_tol_pos or plan.end_miss[1] > st.terminal_tol_yaw:
+            plan.status = PlanStatus.TARGET_MISSED
+            plan.reason = (f"the plan ends {plan.end_miss[0] * 100:.1f} cm / "
+                           f"{np.degrees(plan.end_miss[1]):.2f} deg from the engagement pose "
+                           f"(soft terminal; limits {st.terminal_tol_pos * 100:.1f} cm / "
+                           f"{np.degrees(st.terminal_tol_yaw):.2f} deg): not reachable from "
+                           f"this start")
+            return
+        viol, what = self.check_limits(plan)
+        plan.max_violation = viol
+        if what:
+            plan.status, plan.reason = PlanStatus.LIMIT_VIOLATION, what
+            return
+        epos, eyaw = self.estimate_end_error(plan)
+        plan.end_error_estimate = (epos, eyaw)
+        if epos > st.accuracy_pos or eyaw > st.accuracy_yaw:
+            plan.status = PlanStatus.INACCURATE
+            plan.reason = (
+                f"collocation error too large: the integrated inputs would end about "
+                f"{epos * 100:.1f} cm / {np.degrees(eyaw):.2f} deg from the engagement pose "
+                f"(limits {st.accuracy_pos * 100:.1f} cm / {np.degrees(st.accuracy_yaw):.2f} "
+                f"deg)")
 
-        ipm_time = ipm_py = ipm_cpu = 0.0
-        ipm_note = ""
-        if (st.warm_method if warm else st.cold_method) == "ipm":
-            if self._ipm is None:
+    def interface_solver(self, method: str):
+        """The solver of :attr:`nlp` for ``method`` ("ipm" or "ipopt_exact"), built on first
+        use and kept (its warm-start state with it)."""
+        if method not in self._solvers:
+            if method == "ipm":
                 from docking.ipm import InteriorPointSolver
 
-                self._ipm = InteriorPointSolver(self)
-            plan, ipm_note, ipm_time, ipm_cpu, ipm_py = self._solve_ipm(
-                x0, warm, None if guess is not None or warm else kinematic, make_plan)
-            if plan.success or not self.nlp_fallback:
-                return plan
+                self._solvers[method] = InteriorPointSolver(self.nlp)
+            else:
+                from docking.casadi_ipopt import CasadiIpopt
+
+                self._solvers[method] = CasadiIpopt(self.nlp)
+        return self._solvers[method]
+
+    @property
+    def _ipm(self):
+        """The interior-point solver once built (None before)."""
+        return self._solvers.get("ipm")
+
+    def _attempts(self, warm: bool, kinematic) -> list[tuple[float | None, bool]]:
+        """(guess speed fraction or None for x0, restart) of each attempt: warm, x0 then x0
+        restarted; cold, x0 then the slower kinematic guesses (``kinematic`` None: x0 only)."""
+        if warm:
+            return [(None, False), (None, True)]
+        return [(None, False)] + [(f, False) for f in (kinematic or ())[1:]]
+
+    def _solve_interface(self, opts: SolveOptions, req: _Request, x0: np.ndarray,
+                         kinematic) -> DockingPlan:
+        """A solver of the NLP interface, over the attempts of :meth:`_attempts`; each gets
+        what is left of ``opts.time_limit`` (real-time mode). The times of the plan run up to
+        the checked plan."""
+        solver = self.interface_solver(opts.method)
+        t0, c0 = time.perf_counter(), time.process_time()
+        iters, ev_t, lin_t, notes, out, plan = 0, 0.0, 0.0, [], None, None
+        for k, (frac, restart) in enumerate(self._attempts(req.warm, kinematic)):
+            left = (None if opts.time_limit is None
+                    else opts.time_limit - (time.process_time() - c0))
+            if k > 0 and ((left is not None and left <= 0.0)
+                          or (req.warm and (out.converged or out.restarted
+                                            or out.time_limited))):
+                break  # (a warm plan that converged but was rejected would converge again)
+            x = x0 if frac is None else self._kinematic_vector(req, frac)
+            out = solver.solve(x, warm=req.warm, restart=restart, time_limit=left,
+                               max_iter=opts.max_iter)
+            iters += out.iterations
+            ev_t += out.eval_time
+            lin_t += out.linalg_time
+            label = ""
+            if frac is not None or (not req.warm and kinematic):
+                label = f"guess at {frac if frac is not None else kinematic[0]:.0%} speed: "
+            if out.converged:
+                plan = self._make_plan(out.x, req, PlanStatus.SUCCESS,
+                                       f"converged ({opts.method}, {iters} iterations)",
+                                       opts.method, ev_t)
+                if plan.success:
+                    break
+                notes.append(f"{label}plan rejected: {plan.reason}")
+            else:
+                notes.append(label + out.reason)
+                plan = self._make_plan(out.x, req, PLAN_STATUS[out.status],
+                                       f"{opts.method} did not converge: " + "; then ".join(notes),
+                                       opts.method, ev_t)
+        plan.iterations, plan.linalg_time = iters, lin_t
+        plan.solve_time = time.perf_counter() - t0
+        plan.cpu_time = time.process_time() - c0
+        plan.solver_status = out.status
+        if plan.success:
+            self._last, self._resume = plan, None
+        elif req.warm:
+            self._resume = plan if out.time_limited else None
+        self._notes = notes
+        return plan
+
+    def _solve_nlp(self, req: _Request, x0: np.ndarray, prior: DockingPlan | None) -> DockingPlan:
+        """Drake's SNOPT / IPOPT (quasi-Newton) on the program, after ``prior`` (a failed plan
+        of the interface solver: its times are added, its notes kept in the reason)."""
+        st = self.settings
         self.python_time = 0.0
         self.n_evals = 0
         t0, c0 = time.perf_counter(), time.process_time()
         result = self._solver.Solve(self.prog, x0, self._options())
         status, reason, info, _ = self._classify(result)
-        method = st.solver if not ipm_note else f"ipm+{st.solver}"
-        plan = make_plan(result.GetSolution(), status, reason + ipm_note, method, 0.0,
-                         self.python_time + ipm_py, info)
-        # the times until a checked plan (limits, accuracy), as for the interior point's
-        plan.solve_time = time.perf_counter() - t0 + ipm_time
-        plan.cpu_time = time.process_time() - c0 + ipm_cpu
+        note = ""
+        if prior is not None:
+            note = f"; {prior.solver} fell back to {st.solver} ({'; then '.join(self._notes)})"
+        method = st.solver if prior is None else f"{prior.solver}+{st.solver}"
+        plan = self._make_plan(result.GetSolution(), req, status, reason + note, method,
+                               self.python_time + (prior.python_time if prior else 0.0), info)
+        plan.solve_time = time.perf_counter() - t0 + (prior.solve_time if prior else 0.0)
+        plan.cpu_time = time.process_time() - c0 + (prior.cpu_time if prior else 0.0)
         if plan.success:
             self._last, self._resume = plan, None
             self.forget_multipliers()  # they belong to an older solution
         return plan
 
-    def _solve_ipm(self, x0: np.ndarray, warm: bool, kinematic, make_plan):
-        """The interior point: warm, then (failed, not already restarted) restarted from the
-        same guess; cold, from the kinematic guesses at the speeds of ``cold_guess_speeds``
-        in turn (``kinematic`` None: only x0). Each attempt gets what is left of
-        ``ipm_time_limit``. Returns (plan, note for a fallback, wall s, CPU s, eval s)."""
-        st = self.settings
-        t0, c0 = time.perf_counter(), time.process_time()
-        if warm:
-            attempts = [(x0, False), (x0, True)]
-        else:
-            attempts = [(x0, False)] + [(None, False) for _ in st.cold_guess_speeds[1:]
-                                        if kinematic is not None]
-        iters, ev_t, lin_t, notes, out = 0, 0.0, 0.0, [], None
-        plan = None
-        for k, (x, restart) in enumerate(attempts):
-            left = (None if self.ipm_time_limit is None
-                    else self.ipm_time_limit - (time.process_time() - c0))
-            if k > 0 and ((left is not None and left <= 0.0)
-                          or (warm and (out.converged or out.restarted
-                                        or out.time_limited))):
-                break  # (a warm plan that converged but was rejected would converge again)
-            if x is None:
-                x = kinematic(st.cold_guess_speeds[k])
-            out = self._ipm.solve(x, warm=warm, restart=restart, time_limit=left,
-                                  max_iter=st.ipm_max_iter if warm else st.ipm_cold_max_iter)
-            iters += out.iterations
-            ev_t += out.eval_time
-            lin_t += out.linalg_time
-            if out.converged:
-                plan = make_plan(out.x, PlanStatus.SUCCESS,
-                                 f"converged (interior point, {iters} iterations)", "ipm",
-                                 time.perf_counter() - t0, ev_t, None)
-                if plan.success:
-                    break
-                notes.append(f"plan rejected: {plan.reason}")
-            else:
-                notes.append(out.reason)
-                status = (PlanStatus.ITERATION_LIMIT if "limit" in out.reason
-                          or "no convergence" in out.reason else PlanStatus.SOLVER_FAILED)
-                plan = make_plan(out.x, status, "interior point did not converge: "
-                                 + "; then ".join(notes), "ipm", time.perf_counter() - t0,
-                                 ev_t, None)
-            if not warm and k + 1 < len(attempts):
-                notes[-1] = f"guess at {st.cold_guess_speeds[k]:.0%} speed: {notes[-1]}"
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        self.n_evals = iters
-        plan.iterations, plan.cpu_time, plan.linalg_time = iters, cpu, lin_t
-        plan.solve_time = wall
-        if plan.success:
-            self._last, self._resume = plan, None
-            note = ""
-        else:
-            if warm:
-                self._resume = plan if out.time_limited else None
-            note = f"; interior point fell back to {st.solver} ({'; then '.join(notes)})"
-        return plan, note, wall, cpu, ev_t
+    def _classify_unreachable(self, plan: DockingPlan, req: _Request) -> DockingPlan:
+        """A failed cold plan near the edge of what the truck can do is UNREACHABLE with the
+        limit that binds (see :func:`docking.guess.reach_margin`), not a solver failure."""
+        if plan.success or req.warm or plan.status not in UNREACHABLE_CANDIDATES:
+            return plan
+        limit = reach_limit(req.z0, req.target, self.spec, self.settings.entry_speed)
+        if limit:
+            plan.reason = f"unreachable: {limit} ({plan.status.value}: {plan.reason})"
+            plan.status = PlanStatus.UNREACHABLE
+        return plan
 
     def _classify(self, result) -> tuple[PlanStatus, str, int | None, int | None]:
         details = result.get_solver_details()
@@ -807,9 +927,9 @@ class DockingOcp:
         return zg, wg, T_new
 
     def forget_multipliers(self) -> None:
-        """Forget the interior point's multipliers (its next warm start estimates them)."""
-        if self._ipm is not None:
-            self._ipm.warm = None
+        """Forget the interface solvers' multipliers (their next warm start estimates them)."""
+        for solver in self._solvers.values():
+            solver.warm = None
 
     def reset_warm_start(self) -> None:
         self._last = None
@@ -830,5 +950,5 @@ def plan_summary(plan: DockingPlan) -> dict:
                       "psi": float(plan.start[PSI]), "u": float(plan.start[U])}}
 
 
-__all__ = ["DockingInputError", "DockingOcp", "DockingPlan", "OcpSettings", "OcpWeights",
-           "PlanStatus", "plan_summary"]
+__all__ = ["DockingInputError", "DockingOcp", "DockingPlan", "METHODS", "OcpSettings",
+           "OcpWeights", "PlanStatus", "SolveOptions", "plan_summary"]

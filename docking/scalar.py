@@ -7,6 +7,8 @@ the scalar at hand:
 * ``float`` and float ``numpy`` arrays (vectorized over knots): numpy;
 * ``AutoDiffXd`` and ``pydrake.symbolic.Expression`` / ``Variable``: :mod:`pydrake.math`, which
   overloads every function for both;
+* CasADi ``SX`` / ``MX`` symbols: :mod:`casadi`'s functions (the IPOPT peer of the OCP,
+  :mod:`docking.casadi_ipopt`, builds its problem from the same equations on them);
 * :class:`Jet`: a vectorized forward-mode dual number (values ``(P,)``, gradients ``(P, K)``)
   that evaluates the same equations at P points at once together with their Jacobian in K local
   variables. The optimal control problem uses it to build analytic Jacobians with a handful of
@@ -123,13 +125,27 @@ _NumpyOps = _namespace("_NumpyOps", np)
 _DrakeOps = _namespace("_DrakeOps", dmath)
 
 
+_CASADI_OPS: list = []
+
+
+def _casadi_ops() -> type:
+    """The CasADi namespace, built on first use (casadi is imported only when its symbols are)."""
+    if not _CASADI_OPS:
+        import casadi
+
+        _CASADI_OPS.append(_namespace("_CasadiOps", casadi))
+    return _CASADI_OPS[0]
+
+
 def ops(x):
     """The math namespace for scalar (or vectorized) ``x``: float/ndarray, AutoDiffXd/symbolic,
-    or :class:`Jet`."""
+    CasADi symbols or :class:`Jet`."""
     if isinstance(x, Jet):
         return _JetOps
     if isinstance(x, float | int | np.floating | np.ndarray):
         return _NumpyOps
+    if type(x).__module__.startswith("casadi"):
+        return _casadi_ops()
     return _DrakeOps
 
 
@@ -140,6 +156,6 @@ def ops_for(*xs):
         o = ops(x)
         if o is _JetOps:
             return o
-        if o is _DrakeOps:
+        if o is not _NumpyOps:
             best = o
     return best

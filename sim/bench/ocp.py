@@ -4,10 +4,12 @@
    fork tips) from two initial headings, T, s and J printed (PNG next to ``--out``).
 2. Correctness: the returned profile integrated open loop by Drake's Simulator with the same
    model ends within 1 cm / 0.2 deg of the engagement pose; limits at and between the knots.
-3. Speed at N = 20, 40, 80 over random docking problems: cold solve and warm re-solve after the
-   truck moved 0.1 s along the plan and the pallet estimate moved by a few cm / tenths of a
-   degree; median and p99 for SNOPT and for the exact-Hessian interior point, split into the
-   numpy evaluation, the KKT linear algebra and the rest.
+3. Speed and robustness at N = 20, 40, 80 over random docking problems (150 per N; 12 with
+   ``--quick``): cold solve, warm re-solve after the truck moved 0.1 s along the plan and the
+   pallet estimate moved by a few cm / tenths of a degree, and the next re-solve of that chain;
+   the project's interior point beside its peer, IPOPT with exact Hessians on the same
+   :class:`docking.nlp.DockingNlp`, interleaved problem by problem: CPU and wall medians and
+   p99, iterations, ratios, equal optima, failures.
 """
 
 from __future__ import annotations
@@ -15,13 +17,12 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from docking.dynamics import NX
-from docking.ocp import DockingOcp, DockingPlan, OcpSettings
+from docking.ocp import DockingOcp, DockingPlan, OcpSettings, SolveOptions
 from docking.verify import simulate_plan
 from models.frames import Pose2
 from models.vehicle import load_vehicle
@@ -58,6 +59,100 @@ def _moved(plan: DockingPlan, ocp: DockingOcp, rng: np.random.Generator,
     pal = Pose2(p.x + rng.normal(0, 0.03), p.y + rng.normal(0, 0.03),
                 p.yaw + np.radians(rng.normal(0, 0.3)))
     return z, pal
+
+
+PEER = "ipopt_exact"
+SOLVERS = ("ipm", PEER)
+KINDS = ("cold", "warm", "chain")
+
+
+def _equal_optimum(a: DockingPlan, b: DockingPlan) -> bool:
+    ja, jb = a.cost["J"], b.cost["J"]
+    return abs(ja - jb) <= 1e-4 * (1.0 + abs(ja))
+
+
+def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
+    """Cold solves, warm re-solves and the next warm re-solve of both solvers, interleaved
+    problem by problem; each solver warm-starts from its own plans."""
+    ocps = {s: DockingOcp(spec, OcpSettings(knots=n, cold_method=s, warm_method=s))
+            for s in SOLVERS}
+    opts = SolveOptions(fallback=False, time_limit=None)
+    for o in ocps.values():  # built before the timing (IPOPT: its CasADi functions)
+        o.interface_solver(o.settings.cold_method)
+    st = ocps[PEER].settings
+    ocps[PEER].interface_solver(PEER).prebuild(st.ipm_cold_max_iter, st.ipm_max_iter)
+    rec = {(k, s): {"cpu": [], "wall": [], "it": [], "ev": [], "lin": [], "fail": 0}
+           for k in KINDS for s in SOLVERS}
+    equal = {k: [0, 0] for k in KINDS}  # equal optima, both succeeded
+    fails: dict[str, list] = {s: [] for s in SOLVERS}
+    prng = np.random.default_rng(seed)
+    t_bench = time.perf_counter()
+
+    def keep(kind: str, s: str, plan: DockingPlan) -> None:
+        r = rec[(kind, s)]
+        if not plan.success:
+            r["fail"] += 1
+            return
+        r["cpu"].append(plan.cpu_time)
+        r["wall"].append(plan.solve_time)
+        r["it"].append(float(plan.iterations or 0))
+        r["ev"].append(plan.python_time)
+        r["lin"].append(plan.linalg_time)
+
+    for i in range(n_problems):
+        st, pal = _random_problem(prng, tip)
+        moves = np.random.default_rng([seed, i])
+        plans = {}
+        for s in SOLVERS:
+            plans[s] = ocps[s].solve(st, pal, warm_start=False, options=opts)
+            keep("cold", s, plans[s])
+            if not plans[s].success:
+                fails[s].append({"problem": i, "start": st.tolist(), "pallet": pal.as_dict(),
+                                 "status": plans[s].status.value,
+                                 "reason": plans[s].reason[:300]})
+        _count_equal(equal["cold"], plans)
+        ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
+        if not ref.success:
+            continue
+        z1, pal1 = _moved(ref, ocps["ipm"], moves)
+        for kind in ("warm", "chain"):
+            for s in SOLVERS:
+                ocps[s]._last = plans[s] if plans[s].success else ref
+                plans[s] = ocps[s].solve(z1, pal1, warm_start=True, options=opts)
+                keep(kind, s, plans[s])
+            _count_equal(equal[kind], plans)
+            ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
+            if not ref.success:
+                break
+            z1, pal1 = _moved(ref, ocps["ipm"], moves)
+    print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s)", flush=True)
+    return {"records": {f"{k}/{s}": v for (k, s), v in rec.items()},
+            "equal_optimum": equal, "cold_failures": fails}
+
+
+def _count_equal(acc: list, plans: dict) -> None:
+    a, b = plans["ipm"], plans[PEER]
+    if a.success and b.success:
+        acc[1] += 1
+        acc[0] += _equal_optimum(a, b)
+
+
+def _speed_rows(n: int, res: dict) -> list[list]:
+    rows = []
+    for kind in KINDS:
+        med = {}
+        for s in SOLVERS:
+            r = res["records"][f"{kind}/{s}"]
+            cpu, wall = np.array(r["cpu"]) * 1e3, np.array(r["wall"]) * 1e3
+            med[s] = (_pct(cpu, 50), _pct(wall, 50))
+            eq = res["equal_optimum"][kind]
+            rows.append([n, kind, s, f"{len(cpu)}/{len(cpu) + r['fail']}", _pct(cpu, 50),
+                         _pct(cpu, 99), _pct(wall, 50), _pct(wall, 99), _pct(r["it"], 50),
+                         _pct(np.array(r["ev"]) * 1e3, 50), _pct(np.array(r["lin"]) * 1e3, 50),
+                         f"{eq[0]}/{eq[1]}"])
+        rows.append([n, kind, "ratio", "", med["ipm"][0] / med[PEER][0], "",
+                     med["ipm"][1] / med[PEER][1], "", "", "", "", ""])
+    return rows
 
 
 def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
@@ -121,106 +216,25 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
            ["case", "status", "end pos err [mm]", "end yaw err [deg]", "max limit excess",
             "within 1 cm/0.2 deg"], rows)
     report["correctness"] = rows
-    # 3. speed ---------------------------------------------------------------------------------
-    n_problems = 12 if quick else 50
+    # 3. speed: the project's interior point and its peer, IPOPT with exact Hessians -------------
+    n_problems = 12 if quick else 150
     rows, speed = [], {}
-    kinds = ("cold_snopt", "cold_ipm", "cold_default", "warm_snopt", "warm_ipm",
-             "warm_ipm_chain")
     for n in (20, 40, 80):
-        o = DockingOcp(spec, OcpSettings(knots=n, cold_method="nlp"))  # cold SNOPT, warm ipm
-        oi = DockingOcp(spec, OcpSettings(knots=n, cold_method="ipm"))
-        oi.nlp_fallback = False  # the interior point alone, cold
-        rec: dict[str, dict[str, list]] = {k: {"t": [], "cpu": [], "ev": [], "lin": [],
-                                               "it": []} for k in kinds}
-        fails = {k: 0 for k in kinds}
-        fallbacks = 0
-        prng = np.random.default_rng(seed + n)
-        t_bench = time.perf_counter()
-
-        def keep(kind: str, plan: DockingPlan, it=None, rec=rec, fails=fails) -> None:
-            if not plan.success:
-                fails[kind] += 1
-                return
-            r = rec[kind]
-            r["t"].append(plan.solve_time)
-            r["cpu"].append(plan.cpu_time)
-            r["ev"].append(plan.python_time)
-            r["lin"].append(plan.linalg_time)
-            if it is None:
-                it = plan.iterations if plan.iterations is not None else float("nan")
-            r["it"].append(float(it))
-
-        for _ in range(n_problems):
-            st, pal = _random_problem(prng, tip)
-            pi = oi.solve(st, pal, warm_start=False)
-            keep("cold_ipm", pi)
-            plan = o.solve(st, pal, warm_start=False)
-            keep("cold_snopt", plan, it=o.n_evals / len(o.defect_bindings))
-            # the default cold solve: the interior point, SNOPT when it fails (same problem)
-            if pi.success:
-                keep("cold_default", pi)
-            elif plan.success:
-                rec["cold_default"]["t"].append(pi.solve_time + plan.solve_time)
-                rec["cold_default"]["cpu"].append(pi.cpu_time + plan.cpu_time)
-                rec["cold_default"]["ev"].append(pi.python_time + plan.python_time)
-                rec["cold_default"]["lin"].append(float("nan"))
-                rec["cold_default"]["it"].append(float("nan"))
-            else:
-                fails["cold_default"] += 1
-            if not plan.success:
-                continue
-            z1, pal1 = _moved(plan, o, prng)
-            # the same warm re-solve with SNOPT alone, for comparison
-            o.settings = replace(o.settings, warm_method="nlp")
-            p_nlp = o.solve(z1, pal1, warm_start=True)
-            o.settings = replace(o.settings, warm_method="ipm")
-            keep("warm_snopt", p_nlp, it=o.n_evals / len(o.defect_bindings))
-            o._last = plan
-            o.forget_multipliers()
-            plan2 = o.solve(z1, pal1, warm_start=True)  # after SNOPT: no multipliers stored
-            fallbacks += plan2.solver != "ipm"
-            keep("warm_ipm", plan2)
-            if plan2.success:  # the next re-solve of the receding horizon: fully warm
-                z2, pal2 = _moved(plan2, o, prng)
-                plan3 = o.solve(z2, pal2, warm_start=True)
-                fallbacks += plan3.solver != "ipm"
-                keep("warm_ipm_chain", plan3)
-        speed[n] = {k: {q: [float(v) for v in vals] for q, vals in r.items()}
-                    for k, r in rec.items()}
-        speed[n]["fails"] = fails
-        speed[n]["ipm_fallbacks_to_snopt"] = fallbacks
-        for kind in kinds:
-            r = rec[kind]
-            t = np.array(r["t"]) * 1e3
-            cpu = np.array(r["cpu"]) * 1e3
-            ev = np.array(r["ev"]) * 1e3
-            lin = np.array(r["lin"]) * 1e3
-            rows.append([n, kind, f"{len(t)}/{len(t) + fails[kind]}", _pct(t, 50), _pct(t, 99),
-                         _pct(cpu, 50), _pct(cpu, 99), _pct(ev, 50),
-                         _pct(lin, 50) if np.isfinite(lin).any() else "-",
-                         _pct(t - ev - np.nan_to_num(lin), 50), _pct(r["it"], 50)])
-        print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s; interior-point warm "
-              f"re-solves that fell back to SNOPT: {fallbacks})", flush=True)
-    _table(f"Speed: {n_problems} random docking problems per N, one thread (warm = re-solve "
-           "after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg)",
-           ["N", "solve", "ok", "wall med [ms]", "wall p99", "CPU med [ms]", "CPU p99",
-            "python med", "KKT linalg med", "rest med", "iter med"], rows)
-    print("  cold_snopt: SNOPT from the kinematic guess; cold_ipm: the exact-Hessian interior\n"
-          "  point alone from the same guess, then (if it fails) from slower kinematic guesses\n"
-          "  (failures counted, no SNOPT fallback); cold_default: the\n"
-          "  default, the interior point then SNOPT when it fails (sum of both times);\n"
-          "  warm_snopt: SNOPT from the warm start; warm_ipm: the interior point after a SNOPT\n"
-          "  plan (no stored multipliers; SNOPT fallback counted in the time);\n"
-          "  warm_ipm_chain: the next re-solve, with the interior point's own multipliers")
-    print("  python = defect/Jacobian/Hessian evaluation in numpy (for SNOPT: its Python\n"
-          "  callbacks); KKT linalg = assembly and banded LU; rest = the remainder of the wall\n"
-          "  time (SNOPT + Drake's wrapper, or the interior point's own vector bookkeeping,\n"
-          "  and for both the checks of the plan: limits between the knots, accuracy)")
-    print("  iterations: interior-point iterations, or SNOPT function evaluations; CPU = this\n"
-          "  process's CPU time during the solve (its time on a dedicated core); the other\n"
-          "  columns are wall times. Machine load during the run: "
+        speed[n] = _speed_at(spec, n, n_problems, seed + n, tip)
+        rows += _speed_rows(n, speed[n])
+    _table(f"Speed: {n_problems} random docking problems per N, one thread, interleaved (warm = "
+           "re-solve after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg; chain = the "
+           "next one)", ["N", "kind", "solver", "ok", "CPU med [ms]", "CPU p99", "wall med",
+                         "wall p99", "iter med", "eval med", "linalg med", "equal opt"], rows)
+    print(f"  ipm: the project's exact-Hessian interior point (docking/ipm.py); {PEER}: IPOPT\n"
+          "  3.14 with exact Hessians (casadi's, MUMPS) on the same DockingNlp (CasADi SX of\n"
+          "  the same equations: docking/casadi_ipopt.py). Same problems, guesses (cold: the\n"
+          "  kinematic guesses at 100/50/30 % speed in turn), warm chains, checks; no fallback.\n"
+          "  ratio = ipm / peer (medians); equal opt = both succeeded and |J_a - J_b| <= 1e-4\n"
+          "  (1 + |J|); failures = not a checked plan. CPU = this process's CPU time, up to\n"
+          "  the checked plan. Machine load during the run: "
           f"{os.getloadavg()[0]:.1f} (1-min average, {os.cpu_count()} cores)")
-    print("  goals at N = 40: cold <= 150 ms, warm <= 20 ms (median)")
+    print("  goals at N = 40: warm <= 0.5x the peer, cold <= 1.0x; 0 cold failures per N")
     report["speed"] = speed
     report["speed_table"] = rows
     if out:

@@ -1,0 +1,151 @@
+"""IPOPT with exact Hessians (the one the casadi wheel bundles, MUMPS) as a solver of a
+:class:`docking.nlp.DockingNlp`.
+
+Which and why: the problem is rebuilt once on CasADi ``SX`` symbols from the *same* pieces the
+NLP's numpy callbacks use: :func:`docking.dynamics.dynamics_components` and
+:func:`~docking.dynamics.travel_rate` (scalar-generic, :mod:`docking.scalar` has a CasADi
+namespace), :func:`docking.collocation.hs_midpoint` / :func:`~docking.collocation.hs_defect`, the
+NLP's index maps, scales, bounds and cost pattern. CasADi then differentiates it (exact
+Jacobian and Lagrangian Hessian in its compiled virtual machine) and IPOPT calls it without
+Python in the loop. Driving IPOPT through the NLP's Python callbacks instead (``casadi.Callback``
+or cyipopt) would cost a Python round trip per evaluation, the very overhead this peer is
+meant to show the project's solver against; cyipopt would also need Debian's
+coinor-libipopt, casadi ships its own. The cost coefficients (Q's values in the NLP's fixed
+pattern, c) are parameters, the bounds arguments: nothing is rebuilt per solve.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from docking.collocation import NZ, hs_defect, hs_midpoint
+from docking.dynamics import NU, NX, R, U, dynamics_components, travel_rate
+from docking.nlp import DockingNlp, NlpOutcome, SolverStatus
+
+_STATUS = {
+    "Solve_Succeeded": SolverStatus.CONVERGED,
+    "Solved_To_Acceptable_Level": SolverStatus.CONVERGED,
+    "Maximum_Iterations_Exceeded": SolverStatus.ITERATION_LIMIT,
+    "Maximum_CpuTime_Exceeded": SolverStatus.TIME_LIMIT,
+    "Maximum_WallTime_Exceeded": SolverStatus.TIME_LIMIT,
+    "Infeasible_Problem_Detected": SolverStatus.INFEASIBLE,
+    "Restoration_Failed": SolverStatus.LINE_SEARCH_FAILED,
+    "Error_In_Step_Computation": SolverStatus.SINGULAR,
+    "Invalid_Number_Detected": SolverStatus.NUMERICAL,
+    "Search_Direction_Becomes_Too_Small": SolverStatus.STALLED,
+}
+# IPOPT options of a warm start (the multipliers of the last solve, a small barrier parameter)
+WARM_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-6,
+                "warm_start_bound_push": 1e-6, "warm_start_bound_frac": 1e-6,
+                "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
+                "warm_start_mult_bound_push": 1e-6}
+
+
+def casadi_functions(nlp: DockingNlp):
+    """(x, p, f, g) CasADi SX: decision vector, cost parameters (Q values, c), cost, g(x)."""
+    import casadi as ca
+
+    N, n = nlp.N, nlp.n
+    x = ca.SX.sym("x", n)
+    q = ca.SX.sym("q", len(nlp.q_rows))
+    c = ca.SX.sym("c", n)
+    y = ca.SX.sym("y", NX + NU)
+    comps = dynamics_components([y[i] for i in range(NX)], [y[NX + i] for i in range(NU)],
+                                nlp.params)
+    comps.append(travel_rate([y[i] for i in range(NX)], nlp.params))
+    fdyn = ca.Function("f", [y], [ca.vertcat(*comps)])
+    kv = ca.reshape(x[nlp.kidx.ravel().tolist()], nlp.kidx.shape[1], N + 1)
+    kv = kv * ca.DM(nlp.ksc.T)  # (14, N+1), physical
+    Z, W = kv[:NZ, :], kv[NZ:, :]
+    T = x[nlp.tidx] * float(nlp.scale[nlp.tidx])
+    h = 1.0 / N
+    fmap = fdyn.map(N + 1)
+    F = fmap(ca.vertcat(Z[:NX, :], W))
+    Zc = hs_midpoint(Z[:, :-1], Z[:, 1:], F[:, :-1], F[:, 1:], T * h / 8.0)
+    Wc = 0.5 * (W[:, :-1] + W[:, 1:])
+    Fc = fdyn.map(N)(ca.vertcat(Zc[:NX, :], Wc))
+    D = hs_defect(Z[:, :-1], Z[:, 1:], F[:, :-1], Fc, F[:, 1:], T * h / 6.0)
+    D = D / ca.repmat(ca.DM(nlp.row_scale), 1, N)
+    lat = (Z[U, 1:] * Z[R, 1:]).T
+    g = ca.vertcat(ca.vec(D), lat)
+    qr, qc = nlp.q_rows.tolist(), nlp.q_cols.tolist()
+    f = 0.5 * ca.dot(q, x[qr] * x[qc]) + ca.dot(c, x)
+    return x, ca.vertcat(q, c), f, g
+
+
+class CasadiIpopt:
+    """IPOPT (exact Hessian, MUMPS) on a :class:`DockingNlp`; same call as the interior point's
+    :meth:`docking.ipm.InteriorPointSolver.solve`."""
+
+    name = "ipopt_exact"
+
+    def __init__(self, nlp: DockingNlp, tol: float = 1e-6, max_iter: int = 100,
+                 options: dict | None = None):
+        self.nlp = nlp
+        self.tol, self.max_iter = tol, max_iter
+        self.options = dict(options or {})
+        self._funcs = casadi_functions(nlp)
+        self._solvers: dict = {}
+        self.warm: tuple[np.ndarray, np.ndarray] | None = None  # lam_x, lam_g of the last solve
+        self.last_outcome: NlpOutcome | None = None
+
+    def _solver(self, warm: bool, max_iter: int, time_limit: float | None):
+        import casadi as ca
+
+        key = (warm, max_iter, time_limit)
+        if key not in self._solvers:
+            x, p, f, g = self._funcs
+            ip = {"tol": self.tol, "constr_viol_tol": self.tol, "max_iter": int(max_iter),
+                  "print_level": 0, "sb": "yes", "linear_solver": "mumps"}
+            if time_limit is not None:
+                ip["max_cpu_time"] = max(float(time_limit), 1e-6)
+            if warm:
+                ip.update(WARM_OPTIONS)
+            ip.update(self.options)
+            self._solvers[key] = ca.nlpsol("docking", "ipopt", {"x": x, "p": p, "f": f, "g": g},
+                                           {"ipopt": ip, "print_time": False,
+                                            "error_on_fail": False})
+        return self._solvers[key]
+
+    def prebuild(self, cold_max_iter: int, warm_max_iter: int) -> None:
+        """Build the cold and warm IPOPT instances of these budgets now (CasADi derives the
+        Hessian at construction: ~0.5-2 s) rather than in the first solve."""
+        self._solver(False, int(cold_max_iter), None)
+        self._solver(True, int(warm_max_iter), None)
+
+    def solve(self, x0: np.ndarray, warm: bool = False, time_limit: float | None = None,
+              max_iter: int | None = None, restart: bool = False) -> NlpOutcome:
+        """Solve from x0 (scaled); ``warm`` (and not ``restart``) with the last solve's
+        multipliers. ``time_limit`` (CPU s, IPOPT's max_cpu_time) is the real-time mode."""
+        nlp = self.nlp
+        max_iter = self.max_iter if max_iter is None else int(max_iter)
+        use_warm = warm and not restart and self.warm is not None
+        solver = self._solver(use_warm, max_iter, time_limit)
+        cost = nlp.cost()
+        lbx, ubx = nlp.bounds()
+        lbg, ubg = nlp.constraint_bounds()
+        args = {"x0": np.clip(x0, lbx, ubx), "p": np.r_[cost.q_vals, cost.c],
+                "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+        if use_warm:
+            args["lam_x0"], args["lam_g0"] = self.warm
+        t0 = time.perf_counter()
+        sol = solver(**args)
+        wall = time.perf_counter() - t0
+        st = solver.stats()
+        x = np.array(sol["x"]).ravel()
+        g = np.array(sol["g"]).ravel()
+        viol = float(np.max(np.maximum(lbg - g, g - ubg), initial=0.0))
+        ret = str(st.get("return_status", "unknown"))
+        status = _STATUS.get(ret, SolverStatus.FAILED)
+        if status is SolverStatus.CONVERGED or status is SolverStatus.TIME_LIMIT:
+            self.warm = (np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel())
+        ev = sum(float(v) for k, v in st.items() if k.startswith("t_wall_nlp"))
+        self.last_outcome = NlpOutcome(
+            x, status, int(st.get("iter_count", 0)), ev, wall - ev, viol,
+            f"IPOPT (exact Hessian): {ret}", restarted=restart and warm)
+        return self.last_outcome
+
+
+__all__ = ["CasadiIpopt", "casadi_functions"]
