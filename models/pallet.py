@@ -138,7 +138,8 @@ def pallet_from_dict(d: dict, face: str | None = None, where: str = "pallet") ->
     if face not in names:
         raise UnknownModelError(
             f"pallet {type_name!r} has no face {face!r}; faces: {', '.join(names)}")
-    X_BP, quarter = _face_pose(faces, face)
+    poses = {k: _face_pose(faces, k) for k in names}  # every face of the file is checked
+    X_BP, quarter = poses[face]
     blocks = f["blocks"].seq(min_len=1, max_len=MAX_PARTS)
     boards = f.get("boards", []).seq(max_len=MAX_PARTS)
     boxes = [_box_in_P(p, "block", X_BP, quarter) for p in blocks]

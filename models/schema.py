@@ -144,7 +144,8 @@ class Field:
         except OverflowError:
             self.fail(f"must be a finite number{_u(unit)}")
         if math.isnan(x) or (finite and math.isinf(x)):
-            self.fail(f"must be a finite number{_u(unit)}")
+            self.fail(f"must be a finite number{_u(unit)}, not "
+                      f"{'NaN' if math.isnan(x) else 'infinite'}")
         for bound, ok, op in ((gt, lambda b: x > b, ">"), (ge, lambda b: x >= b, ">="),
                               (lt, lambda b: x < b, "<"), (le, lambda b: x <= b, "<=")):
             if bound is not None and not ok(bound):
@@ -176,6 +177,20 @@ class Field:
         if isinstance(self.value, _NUMBER) and not isinstance(self.value, bool):
             return str(self.value)
         return self.str(max_len)
+
+    def finite_tree(self) -> Field:
+        """Free-form data (e.g. ``meta``): every number in it must be finite."""
+        stack = [self]
+        while stack:
+            f = stack.pop()
+            v = f.value
+            if isinstance(v, float) and not math.isfinite(v):
+                f.fail("must be a finite number (JSON has no NaN or infinity)")
+            if isinstance(v, dict):
+                stack += [Field(x, f.path + (str(k),), f.doc) for k, x in v.items()]
+            elif isinstance(v, (list, tuple)):
+                stack += [Field(x, f.path + (i,), f.doc) for i, x in enumerate(v)]
+        return self
 
     def vec(self, n: int, **rules) -> tuple[float, ...]:
         """A list of exactly ``n`` numbers, each obeying ``rules`` (as :meth:`num`)."""

@@ -167,18 +167,7 @@ class ConsensusResult:
 
 
 # --------------------------------------------------------------------- images ----------------
-def read_image(path: str | Path) -> np.ndarray:
-    """An image file as RGB uint8 (H, W, 3); InvalidImageError if it cannot be read."""
-    p = Path(path)
-    try:
-        data = np.frombuffer(p.read_bytes(), np.uint8)
-    except OSError as e:
-        raise InvalidImageError(f"cannot read image file {p}: {e}") from e
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None:
-        raise InvalidImageError(f"image file {p} is not a readable image (corrupt or not an "
-                                "image format OpenCV decodes)")
-    return np.ascontiguousarray(img[:, :, ::-1])
+from rlpf.image_io import read_image  # noqa: E402, F401 - moved; re-exported here
 
 
 def check_image(image, camera: CameraSpec, cfg: ConsensusConfig) -> tuple[np.ndarray | None,

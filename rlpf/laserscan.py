@@ -174,14 +174,21 @@ class LaserScan:
                                         or not isinstance(b.value, (int, float))):
                 b.fail("not a number (a range in m, or null for no return)")
         ranges = np.array([np.inf if b.value is None else b.num(unit="m") for b in raw])
+        if np.any(ranges < 0):
+            raw[int(np.flatnonzero(ranges < 0)[0])].fail(
+                "negative range: ranges must be >= 0 (m), or null for no return")
         inten = None
         if f.has("intensities"):
             inten = np.array([b.num() for b in f["intensities"].seq(max_len=MAX_BEAMS)])
-        sc = {k: f.get(k, 0.0).num(**_SCALARS[k]) for k in _SCALARS if k != "range_max"}
+        sc = {k: (f[k] if k in REQUIRED else f.get(k, 0.0)).num(**_SCALARS[k])
+              for k in _SCALARS if k != "range_max"}
         sc["range_max"] = f["range_max"].num(gt=sc["range_min"], unit="m, above range_min")
-        scan = LaserScan(**sc, ranges=ranges, intensities=inten,
-                         frame_id=f.get("frame_id", "laser").str(200),
-                         meta=f.get("meta", {}).mapping().value)
+        try:
+            scan = LaserScan(**sc, ranges=ranges, intensities=inten,
+                             frame_id=f.get("frame_id", "laser").str(200),
+                             meta=f.get("meta", {}).mapping().finite_tree().value)
+        except InvalidScanError as e:  # a cross-field rule of LaserScan: name this file
+            raise InvalidScanError.at(where, e.field, e.value, e.rule, line) from e
         if f.has("angle_max"):
             a_max = f["angle_max"].num(unit="rad")
             if abs(a_max - scan.angle_max) > 0.5 * scan.angle_increment:
@@ -191,26 +198,13 @@ class LaserScan:
         return scan
 
 
-def _reject_constant(name: str):
-    raise InvalidScanError(f"{name} is not allowed in scan files; write no-return beams as null")
-
-
-def _finite_float(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v):
-        raise InvalidScanError(f"the number {text[:40]} is too large (not a finite float)")
-    return v
-
-
 def _parse(text: str | bytes, where: str) -> dict:
     try:
-        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
+        return json.loads(text)  # NaN, Infinity and 1e999 are rejected by the schema
     except json.JSONDecodeError as e:
         raise InvalidScanError(f"{where}: not valid JSON: {e}") from e
     except UnicodeDecodeError as e:
         raise InvalidScanError(f"{where}: not UTF-8 text: {e}") from e
-    except InvalidScanError as e:
-        raise InvalidScanError(f"{where}: {e}") from e
     except (ValueError, RecursionError) as e:  # an integer of > 4300 digits, deep nesting
         raise InvalidScanError(f"{where}: not a valid scan: {str(e)[:200]}") from e
 

@@ -3,13 +3,17 @@
 Each subcommand is a module of this package with ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their subcommand runs, so a broken or slow
 import of one never affects the others. Errors caused by the user's input
-(:class:`models.errors.RlpfDockError`) are printed on stderr and give exit status 2.
+(:class:`models.errors.RlpfDockError`), unwritable outputs and a full disk (``OSError``) are
+printed on stderr, without a traceback (``--debug`` shows it), and give exit status 2; so do
+bad arguments and no arguments at all (the usage on stderr). A reader that goes away
+(``rlpf-dock ... | head -1``) ends the command quietly with status 141 (128 + SIGPIPE).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from models.errors import RlpfDockError
@@ -53,23 +57,74 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a writer killed by SIGPIPE
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
+    try:
+        return _main(argv, debug)
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_BROKEN_PIPE
+    except KeyboardInterrupt:
+        print("rlpf-dock: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str], debug: bool) -> int:
     only = argv[0] if argv and argv[0] in SUBCOMMANDS else None
     parser = build_parser(only)
-    args = parser.parse_args(argv)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an error (anywhere on the command line)")
+    if not argv:
+        parser.print_usage(sys.stderr)
+        print("rlpf-dock: error: a command is required (rlpf-dock --help lists them)",
+              file=sys.stderr)
+        return 2
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse has printed the usage and the error (or --help)
+        return e.code if isinstance(e.code, int) else 2
     if args.command is None:
-        parser.print_help()
+        parser.print_usage(sys.stderr)
         return 2
     mod = _load(args.command)
     if mod is None:
         print(f"rlpf-dock: '{args.command}' is not built yet", file=sys.stderr)
         return 2
     try:
-        return int(mod.run(args) or 0)
-    except RlpfDockError as e:
-        print(f"rlpf-dock {args.command}: error: {e}", file=sys.stderr)
+        code = int(mod.run(args) or 0)
+        sys.stdout.flush()  # a full disk (> /dev/full) fails here, not at exit
+        return code
+    except BrokenPipeError:
+        raise
+    except (RlpfDockError, OSError) as e:
+        if debug:
+            raise
+        print(f"rlpf-dock {args.command}: error: {_describe(e)}", file=sys.stderr)
         return 2
+
+
+def _describe(e: Exception) -> str:
+    """The message of a user's error; for an OSError, the file and the system's reason."""
+    if isinstance(e, RlpfDockError) or not isinstance(e, OSError):
+        return str(e)
+    if e.filename is None:  # no file named: writing the standard output failed
+        _quiet_stdout()
+        return f"cannot write the standard output: {e.strerror or e}"
+    return f"cannot write {e.filename}: {e.strerror or e}"
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's last flush cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout already closed or not a file
+        pass
 
 
 if __name__ == "__main__":

@@ -5,15 +5,19 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
+import sys
 
 from models.errors import RlpfDockError
+from models.files import check_writable
 
 BENCHES: dict[str, str] = {
     "perception": "sim.bench.perception",
     "ocp": "sim.bench.ocp",
     "campaign": "sim.bench.campaign",
     "docking": "sim.bench.docking",
+    "fuzz": "sim.bench.fuzz",
 }
+PARTIAL = ".partial.jsonl"  # bench docking streams its finished trials to <out>.partial.jsonl
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="fewer trials (smoke run)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="also write the figures as JSON to this file")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --out (and its .partial.jsonl)")
+    p.add_argument("--cases", type=int, default=None,
+                   help="fuzz only: number of generated inputs (default 2000, --quick 300)")
     p.add_argument("--seeds", default=None,
                    help="docking only: run just these trial seeds (comma-separated, as the "
                         "bench prints them, e.g. 3,17), to reproduce failures")
@@ -33,10 +41,18 @@ def run(args: argparse.Namespace) -> int:
         mod = importlib.import_module(BENCHES[args.name])
     except ModuleNotFoundError as e:
         if e.name == BENCHES[args.name]:
-            print(f"rlpf-dock bench: '{args.name}' is not built yet")
+            print(f"rlpf-dock bench: '{args.name}' is not built yet", file=sys.stderr)
             return 2
         raise
+    if args.out:  # before the (long) run: never overwrite the user's files silently
+        check_writable(args.out, args.force)
+        if args.name == "docking":
+            check_writable(args.out + PARTIAL, args.force)
     kw = {}
+    if getattr(args, "cases", None) is not None:
+        if args.cases < 1:
+            raise RlpfDockError("--cases must be >= 1")
+        kw["cases"] = args.cases
     if getattr(args, "seeds", None) is not None:
         kw["seeds"] = parse_seeds(args.seeds)
     if getattr(args, "trials", None) is not None:

@@ -10,9 +10,11 @@ from __future__ import annotations
 import argparse
 import time
 
+import cv2
 import numpy as np
 
-from models.errors import refuse_overwrite
+from models.errors import RlpfDockError
+from models.files import check_writable, write_atomic
 from sim.world import LIGHTING, Scene
 
 
@@ -66,8 +68,8 @@ def front_face_outlines(renderer, scene: Scene, samples: int = 12) -> list[np.nd
 
 
 def run(args: argparse.Namespace) -> int:
-    refuse_overwrite(args.out, args.force)
-    from sim.camera import CameraRenderer, save_png
+    check_writable(args.out, args.force)
+    from sim.camera import CameraRenderer
 
     scene = load_scene(args.scenario, args.seed)
     if args.lighting:
@@ -77,13 +79,14 @@ def run(args: argparse.Namespace) -> int:
     img = renderer.render(scene, noise=not args.no_noise)
     dt = time.perf_counter() - t0
     if args.overlay:
-        import cv2
-
         img = np.ascontiguousarray(img)
         for uv in front_face_outlines(renderer, scene):
             cv2.polylines(img, [np.round(uv * 4).astype(np.int32)], True, (0, 255, 0), 1,
                           cv2.LINE_AA, shift=2)
-    save_png(args.out, img)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[:, :, ::-1]))
+    if not ok:
+        raise RlpfDockError(f"cannot encode the image for {args.out} as PNG")
+    write_atomic(args.out, buf.tobytes(), args.force)
     spec = renderer.spec
     print(f"wrote {args.out}: {scene.name} (seed {scene.seed}), {spec.name} "
           f"{spec.width}x{spec.height}, lighting {scene.lighting}, {len(scene.pallets)} "

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import io
+from pathlib import Path
 
 import numpy as np
 
-from models.errors import refuse_overwrite
+from models.errors import RlpfDockError
+from models.files import check_writable, write_atomic
 from models.scanner import load_scanner
 from rlpf.laserscan import LaserScan, write_scan
 from sim.scenarios import DEFAULT_SCENARIO, build_scenario
@@ -23,9 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    refuse_overwrite(args.out, args.force)
+    check_writable(args.out, args.force)
     if args.png:
-        refuse_overwrite(args.png, args.force)
+        check_writable(args.png, args.force)
+        if Path(args.png).resolve() == Path(args.out).resolve():
+            raise RlpfDockError(f"--png and --out are the same file: {args.out}")
     spec = load_scanner(args.sensor)
     scene = build_scenario(args.scenario, args.seed)
     rng = np.random.default_rng([args.seed, 1])
@@ -40,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {spec.name}, {c['beams']} beams, {c['valid']} valid, "
           f"{c['no_return']} no return; {len(truth)} pallet(s) in the scene")
     if args.png:
-        from sim.plotting import draw_pallet, new_axes, save, scan_points
+        from sim.plotting import draw_pallet, new_axes, scan_points
 
         fig, ax = new_axes(f"{scene.name} (seed {args.seed}), {spec.name}")
         labels = scene.object_labels()
@@ -60,6 +65,17 @@ def run(args: argparse.Namespace) -> int:
         lim = max(6.0, float(np.percentile(np.hypot(*pts.T), 90)) if len(pts) else 6.0)
         ax.set_xlim(-1, lim)
         ax.set_ylim(-lim / 1.5, lim / 1.5)
-        save(fig, args.png)
+        save_figure(fig, args.png, args.force)
         print(f"wrote {args.png}")
     return 0
+
+
+def save_figure(fig, path: str, force: bool) -> None:
+    """A matplotlib figure as PNG, written atomically (models.files.write_atomic)."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, dpi=110, format="png")
+    plt.close(fig)
+    write_atomic(path, buf.getvalue(), force)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from models.errors import refuse_overwrite
+from models.files import write_atomic
 from sim.scenarios import CATALOGUE, CLASSES, build_scenario
 
 
@@ -29,8 +29,7 @@ def run(args: argparse.Namespace) -> int:
     scene = build_scenario(args.name, args.seed)
     text = json.dumps(scene.to_dict(), indent=1)
     if args.out:
-        refuse_overwrite(args.out, args.force)
-        scene.save(args.out)
+        write_atomic(args.out, text, args.force)
         print(f"wrote {args.out}")
     else:
         print(text)
