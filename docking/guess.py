@@ -153,9 +153,12 @@ def kinematic_guess(start: np.ndarray, target: Pose2, u_entry: float, spec: Vehi
 
 # a target is near the edge of reachability when the largest turn radius of a forward Dubins
 # path to it (total turning <= 180 deg) is below this multiple of the truck's smallest radius
-# L / tan(delta_max): the steer lag and rate limit, the lateral-acceleration limit and tire
-# slip leave the plan no room (measured on the failed cold plans of ``bench ocp``)
-REACH_RADIUS_MARGIN = 1.6
+# L / tan(delta_max) (0.23 m for the reference truck: 6x is 1.40 m): the steer lag and rate
+# limit, the speed floor and the tire slip at full lock leave the plan no room. Measured (issue
+# 12, N = 40, from rest): requests needing 0.88 / 1.04 / 1.10 / 1.27 / 1.34 m converged with
+# neither solver (interior point, IPOPT), 2.45 m and more with at least one. Only a failed
+# cold plan is classified: a request below the margin that converges is a plan
+REACH_RADIUS_MARGIN = 6.0
 
 
 def largest_turn_radius(start: np.ndarray, target: Pose2, spec: VehicleSpec,

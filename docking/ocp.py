@@ -28,7 +28,7 @@ solution shifted to the new start.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from enum import StrEnum
 
 import numpy as np
@@ -69,6 +69,7 @@ from models.vehicle import VehicleSpec
 
 NZ = NX + 1  # collocation state: vehicle state + travelled distance s
 S = NX
+MAX_KNOTS = 400
 
 
 class DockingInputError(RlpfDockError, ValueError):
@@ -210,6 +211,9 @@ class OcpSettings:
     # made from noisy yaw rate through the steep tire curve jumps by hundreds of N between
     # re-plans, and every jump is a transient the re-solve has to plan anew)
     start_unmeasured: str = "given"
+    # a cold plan rejected as INACCURATE is solved again on this many times the segments
+    # (1: never; the plan then has refine_factor * knots + 1 knots)
+    refine_factor: int = 2
     terminal_weight_pos: float = 1e4  # 1/m^2
     terminal_weight_yaw: float = 1e4  # 1/rad^2
     terminal_tol_pos: float = 0.01  # m
@@ -287,8 +291,9 @@ class DockingOcp:
         self.weights = (weights or OcpWeights()).validate()
         self.params = params or VehicleParams.from_spec(spec)
         st = self.settings
-        if int(st.knots) != st.knots or st.knots < 4 or st.knots > 400:
-            raise DockingInputError(f"knots must be an integer in [4, 400], got {st.knots}")
+        if int(st.knots) != st.knots or st.knots < 4 or st.knots > MAX_KNOTS:
+            raise DockingInputError(
+                f"knots must be an integer in [4, {MAX_KNOTS}], got {st.knots}")
         for name in ("cold_method", "warm_method"):
             if getattr(st, name) not in METHODS:
                 raise DockingInputError(
@@ -319,6 +324,7 @@ class DockingOcp:
         self.nlp = DockingNlp(self)  # the problem interface its solvers see
         self._solvers: dict = {}  # solvers of self.nlp by method, built on first use
         self._notes: list[str] = []  # the last interface solve's attempts (for a fallback)
+        self._fine: DockingOcp | None = None  # the twin on refine_factor x N segments
         self.python_time = 0.0
         self.n_evals = 0
         self.ipm_time_limit: float | None = None  # s, CPU-time budget of the interior point
@@ -582,11 +588,42 @@ class DockingOcp:
         kinematic = None if guess is not None or warm else st.cold_guess_speeds
         plan = None
         if opts.method in INTERFACE_METHODS:
-            plan = self._solve_interface(opts, req, x0, kinematic)
+            plan = self._refined(self._solve_interface(opts, req, x0, kinematic), req, opts)
             if plan.success or not opts.fallback:
                 return self._classify_unreachable(plan, req)
         plan = self._solve_nlp(req, x0, plan)
         return self._classify_unreachable(plan, req)
+
+    def _refined(self, plan: DockingPlan, req: _Request, opts: SolveOptions) -> DockingPlan:
+        """A cold plan the solver converged to but whose collocation error is too large
+        (INACCURATE: the transients of the tires and the steer lag between the knots) is
+        solved again on ``refine_factor`` x N segments from its own interpolation (a twin
+        program, built on first use); the finer plan if it passes the checks."""
+        st = self.settings
+        n_fine = self.N * st.refine_factor
+        if (plan.status is not PlanStatus.INACCURATE or req.warm or st.refine_factor < 2
+                or n_fine > MAX_KNOTS):
+            return plan
+        if self._fine is None:
+            self._fine = DockingOcp(self.spec, replace(st, knots=n_fine), self.weights,
+                                    dict(self.solver_options), self.params)
+        fine = self._fine
+        fine.set_weights(self.weights)
+        tk = np.linspace(0.0, plan.T, n_fine + 1)
+        zg = plan.state_trajectory(self.params).vector_values(tk).T
+        zg = np.concatenate([zg, np.interp(tk, plan.t, plan.z[:, S])[:, None]], axis=1)
+        wg = plan.input_trajectory().vector_values(tk).T
+        out = fine.solve(req.z0, req.pallet, guess=(zg, wg, plan.T),
+                         options=replace(opts, fallback=False))
+        out.solve_time += plan.solve_time
+        out.cpu_time += plan.cpu_time
+        out.iterations = (out.iterations or 0) + (plan.iterations or 0)
+        if not out.success:
+            plan.reason += f"; on {n_fine} segments: {out.status.value}: {out.reason}"
+            return plan
+        out.reason = f"{out.reason}; refined from {self.N} to {n_fine} segments ({plan.reason})"
+        self._last, self._resume = out, None
+        return out
 
     def _resolve_options(self, options: SolveOptions | None, warm: bool) -> SolveOptions:
         st = self.settings

@@ -271,5 +271,5 @@ def test_cli_plan(tmp_path, capsys):
     assert "--force" in capsys.readouterr().err
     assert main(argv + ["--force"]) == 0
     assert main(["plan", "--pallet", "1,2", "--out", str(tmp_path / "x.csv")]) == 2
-    assert main(["plan", "--pallet=-3,0,0", "--out", str(tmp_path / "y.csv")]) == 1
+    assert main(["plan", "--pallet=-3,0,0", "--out", str(tmp_path / "y.csv")]) == 2
     assert not (tmp_path / "y.csv").exists()

@@ -4,21 +4,36 @@ The pallet pose ``--pallet X,Y,YAW`` is X_RP (m, m, rad): the pallet frame P (fr
 at floor level, x into the pockets, y left) in the plan's frame R. By default R is the vehicle
 frame V at the start (origin at the rear-wheel centre, x forward, y left) and the truck starts
 at rest there; ``--from X,Y,PSI,U`` places the start pose (m, m, rad) and speed (m/s) in R.
-Exit status: 0 planned, 1 no safe plan (the reason is printed, nothing is written), 2 bad input.
+Negative numbers work in both spellings, ``--pallet=-2,0,0`` and ``--pallet -2,0,0``.
+Exit status: 0 planned; 2 bad input or no safe plan (the typed status and the reason are
+printed, nothing is written).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
+import re
 
 import numpy as np
 
 from models.errors import RlpfDockError
 
+# a dash then a digit (or ".digit"): a value such as "-2,0,0" or "-1.5e-1,0,0,0", not an option.
+# argparse's own test knows single numbers only and takes "-2,0,0" for an unknown option; no
+# option of this command starts with a digit, so the wider test is unambiguous here
+NEGATIVE_VALUE = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
 
 class PlanArgumentError(RlpfDockError, ValueError):
     """A malformed ``rlpf-dock plan`` argument."""
+
+
+class NoSafePlanError(RlpfDockError):
+    """The OCP gave no plan that may be executed (typed ``status``: a PlanStatus)."""
+
+    def __init__(self, status, reason: str):
+        super().__init__(f"no safe plan ({status.value}): {reason}")
+        self.status = status
 
 
 def _numbers(text: str, n: int, what: str) -> np.ndarray:
@@ -32,6 +47,7 @@ def _numbers(text: str, n: int, what: str) -> np.ndarray:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p._negative_number_matcher = NEGATIVE_VALUE  # "--pallet -2,0,0" (see NEGATIVE_VALUE)
     p.add_argument("--pallet", required=True, metavar="X,Y,YAW",
                    help="pallet pose X_RP: x, y (m), yaw (rad) of the front-face centre")
     p.add_argument("--from", dest="start", default="0,0,0,0", metavar="X,Y,PSI,U",
@@ -41,9 +57,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="cost weights of time (1/s) and distance (1/m); default 0.2,0.2")
     p.add_argument("--out", required=True, help="steer profile CSV (sidecar: same name .json)")
     p.add_argument("--png", default=None, help="also plot the manoeuvre (Figure 13 style)")
-    p.add_argument("--solver", choices=("ipm", "snopt", "ipopt"), default="ipm",
-                   help="ipm: the exact-Hessian interior point, SNOPT if it fails (default); "
-                        "snopt / ipopt: that NLP solver alone")
+    p.add_argument("--solver", choices=("default", "ipm", "ipopt_exact", "snopt", "ipopt"),
+                   default="default",
+                   help="default: the OCP's default path (see docs/vehicle_model.md); ipm: the "
+                        "hand-written interior point; ipopt_exact: IPOPT with exact Hessians "
+                        "(both with SNOPT as the fallback); snopt / ipopt: Drake's NLP solver "
+                        "alone")
     p.add_argument("--knots", type=int, default=40, help="collocation segments N (default 40)")
     p.add_argument("--entry-speed", type=float, default=0.3, help="speed at engagement (m/s)")
     p.add_argument("--standoff", type=float, default=0.0,
@@ -56,9 +75,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
     from pathlib import Path
 
-    from docking.ocp import DockingOcp, OcpSettings, OcpWeights
+    from docking.ocp import DockingOcp, OcpSettings, OcpWeights, PlanStatus
     from docking.profile import check_writable, sidecar_path, write_profile
     from models.frames import Pose2
     from models.vehicle import load_vehicle
@@ -77,11 +97,13 @@ def run(args: argparse.Namespace) -> int:
     outputs = [out, sidecar_path(out)] + ([Path(args.png)] if args.png else [])
     check_writable(outputs, args.force)  # refuse before spending time on the solve
     spec = load_vehicle(args.vehicle)
-    nlp = "snopt" if args.solver == "ipm" else args.solver
-    ocp = DockingOcp(spec, OcpSettings(knots=args.knots, solver=nlp,
-                                       cold_method="ipm" if args.solver == "ipm" else "nlp",
-                                       entry_speed=args.entry_speed, standoff=args.standoff),
-                     weights=weights)
+    settings = OcpSettings(knots=args.knots, entry_speed=args.entry_speed,
+                           standoff=args.standoff)
+    if args.solver in ("snopt", "ipopt"):
+        settings = replace(settings, solver=args.solver, cold_method="nlp")
+    elif args.solver != "default":
+        settings = replace(settings, cold_method=args.solver)
+    ocp = DockingOcp(spec, settings, weights=weights)
     plan = ocp.solve(start, pallet)
     extra: dict = {}
     if plan.success and not args.no_verify:
@@ -93,14 +115,11 @@ def run(args: argparse.Namespace) -> int:
             "heading_error_rad": chk.heading_error,
             "lateral_error_m": chk.lateral_error}
         if chk.position_error > 0.01 or chk.heading_error > np.radians(0.2):
-            print(f"rlpf-dock plan: no safe plan: the open-loop simulation of the profile misses "
-                  f"the engagement pose by {chk.position_error:.3f} m / "
-                  f"{np.degrees(chk.heading_error):.2f} deg", file=sys.stderr)
-            return 1
+            raise NoSafePlanError(PlanStatus.INACCURATE, (
+                f"the open-loop simulation of the profile misses the engagement pose by "
+                f"{chk.position_error:.3f} m / {np.degrees(chk.heading_error):.2f} deg"))
     if not plan.success:
-        print(f"rlpf-dock plan: no safe plan ({plan.status.value}): {plan.reason}",
-              file=sys.stderr)
-        return 1
+        raise NoSafePlanError(plan.status, plan.reason)
     csv_path, meta_path = write_profile(plan, spec, ocp.params, out, dt=args.dt,
                                         force=args.force, extra=extra)
     msg = (f"planned: T = {plan.T:.2f} s, s = {plan.distance:.2f} m, J = {plan.cost['J']:.4f} "
