@@ -89,31 +89,43 @@ class PalletFamily:
         return {k: r.nominal for k, r in self.ranges.items()}
 
 
-def _outline_dict(fam: PalletFamily, p: dict[str, float]) -> dict:
-    """The design p of family fam as a dict of the pallet YAML schema (models.pallet)."""
+def _layout(p: dict[str, float]) -> tuple[list[tuple], list[tuple]]:
+    """Blocks and boards of design p in B: (name, cx, cy, dx, dy, z0, z1) each (m). The one
+    layout of a 3 x 3 block pallet, used for its PalletModel and for its fast block sections."""
     L, W = p["length"], p["width"]
     dr_o, dr_m = p["row_depth_outer"], p["row_depth_middle"]
     wc_o, wc_c = p["column_width_outer"], p["column_width_centre"]
     zb, hb, zc, zd = p["bottom_board"], p["block_height"], p["cross_board"], p["deck_board"]
     rows = [(-(L - dr_o) / 2, dr_o), (p["middle_row_offset"], dr_m), ((L - dr_o) / 2, dr_o)]
     cols = [(-(W - wc_o) / 2, wc_o), (0.0, wc_c), ((W - wc_o) / 2, wc_o)]
-    z_blk = [zb, zb + hb]
-    blocks = [{"name": f"block_{i}{j}", "center": [x, y], "size": [dx, dy], "z": z_blk}
-              for i, (x, dx) in enumerate(rows) for j, (y, dy) in enumerate(cols)]
-    boards = [{"name": f"bottom_{j}", "center": [0.0, y], "size": [L, dy], "z": [0.0, zb]}
-              for j, (y, dy) in enumerate(cols)]
     top = zb + hb
-    boards += [{"name": f"cross_{i}", "center": [x, 0.0], "size": [dx, W],
-                "z": [top, top + zc]} for i, (x, dx) in enumerate(rows)]
-    boards += [{"name": f"deck_{j}", "center": [0.0, y], "size": [L, dy],
-                "z": [top + zc, top + zc + zd]} for j, (y, dy) in enumerate(cols)]
-    faces = {}
-    for kind, fname in zip(fam.faces, fam.face_names, strict=True):
-        faces[fname] = {"X_BP": [-L / 2, 0.0, 0.0] if kind == "length"
-                        else [0.0, -W / 2, math.pi / 2]}
+    blocks = [(f"block_{i}{j}", x, y, dx, dy, zb, top)
+              for i, (x, dx) in enumerate(rows) for j, (y, dy) in enumerate(cols)]
+    boards = [(f"bottom_{j}", 0.0, y, L, dy, 0.0, zb) for j, (y, dy) in enumerate(cols)]
+    boards += [(f"cross_{i}", x, 0.0, dx, W, top, top + zc) for i, (x, dx) in enumerate(rows)]
+    boards += [(f"deck_{j}", 0.0, y, L, dy, top + zc, top + zc + zd)
+               for j, (y, dy) in enumerate(cols)]
+    return blocks, boards
+
+
+def _X_BP(kind: str, p: dict[str, float]) -> list[float]:
+    """Pose [x, y, yaw] in B of the pallet frame P of a face of kind 'length' or 'width'."""
+    return [-p["length"] / 2, 0.0, 0.0] if kind == "length" else [0.0, -p["width"] / 2,
+                                                                 math.pi / 2]
+
+
+def _outline_dict(fam: PalletFamily, p: dict[str, float]) -> dict:
+    """The design p of family fam as a dict of the pallet YAML schema (models.pallet)."""
+    blocks, boards = _layout(p)
+
+    def part(t):
+        return {"name": t[0], "center": [t[1], t[2]], "size": [t[3], t[4]], "z": [t[5], t[6]]}
+
+    faces = {f: {"X_BP": _X_BP(k, p)} for k, f in zip(fam.faces, fam.face_names, strict=True)}
     return {"name": fam.name, "description": fam.description, "source": fam.source,
-            "appearance": {"color_rgb": list(fam.color_rgb)}, "blocks": blocks,
-            "boards": boards, "faces": faces}
+            "appearance": {"color_rgb": list(fam.color_rgb)},
+            "blocks": [part(t) for t in blocks], "boards": [part(t) for t in boards],
+            "faces": faces}
 
 
 @dataclass(frozen=True)
@@ -145,6 +157,24 @@ class FamilyFace:
     def nominal(self) -> PalletModel:
         return self.design()
 
+    def block_sections_P(self, params: dict[str, float], z: float) -> np.ndarray:
+        """Sections (k, 4) [x0, x1, y0, y1] in P of the blocks at height z of a design (all
+        parameters given): the same rectangles as ``design(params).sections(z)``, without
+        building the model (the finder's design search)."""
+        blocks, _ = _layout(params)
+        kind = self.family.faces[self.family.face_names.index(self.face_name)]
+        x, y, _ = _X_BP(kind, params)
+        b = np.array([t[1:] for t in blocks if t[5] <= z <= t[6]], dtype=float).reshape(-1, 6)
+        if kind == "length":  # P = B shifted: x_P = x_B - x, y_P = y_B - y
+            cx, cy, ex, ey = b[:, 0] - x, b[:, 1] - y, b[:, 2], b[:, 3]
+        else:  # yaw +90 deg: x_P = y_B - y, y_P = -(x_B - x)
+            cx, cy, ex, ey = b[:, 1] - y, -(b[:, 0] - x), b[:, 3], b[:, 2]
+        return np.stack([cx - ex / 2, cx + ex / 2, cy - ey / 2, cy + ey / 2], axis=1)
+
+    def full_params(self, params: dict[str, float] | None = None) -> dict[str, float]:
+        """Every design parameter: the nominal overridden by ``params``."""
+        return {**self.family.nominal(), **(params or {})}
+
     def bank_values(self) -> dict[str, tuple[float, ...]]:
         """The values of each searched parameter in the finder's bank (lo .. hi)."""
         return {k: self.family.ranges[k].values(BANK_STEPS) for k in SEARCHED}
@@ -175,29 +205,44 @@ class FamilyFace:
 
 def _damage(d: dict, wear: Wear, rng: np.random.Generator, face: str,
             fam: PalletFamily) -> list[str]:
-    """Apply wear to a pallet dict in place; the front row of the entry face stays whole (a
-    pallet with a broken entry block is not to be forked)."""
+    """Apply wear to a pallet dict in place: a middle or rear block missing (never one of the
+    entry face's: such a pallet is not to be forked), a corner broken off any block, a bottom
+    board displaced sideways."""
     out = []
     X_BP = d["faces"][face]["X_BP"]
-    front = [b for b in d["blocks"] if _is_front(b, X_BP)]
-    inner = [b for b in d["blocks"] if b not in front]
-    if rng.random() < wear.chipped_block:
-        b = d["blocks"][int(rng.integers(len(d["blocks"])))]
-        cut = float(rng.uniform(0.01, 0.04))
-        axis = int(rng.integers(2))
-        b["size"][axis] = max(b["size"][axis] - cut, 0.03)
-        b["center"][axis] += float(rng.choice([-0.5, 0.5])) * cut
-        out.append(f"chipped {b['name']} by {1e3 * cut:.0f} mm")
+    inner = [b for b in d["blocks"] if not _is_front(b, X_BP)]
     if inner and rng.random() < wear.missing_block:
         b = inner[int(rng.integers(len(inner)))]
         d["blocks"].remove(b)
         out.append(f"missing {b['name']}")
+    if rng.random() < wear.chipped_block:
+        b = d["blocks"][int(rng.integers(len(d["blocks"])))]
+        out.append(_chip(d, b, rng))
     if rng.random() < wear.displaced_board:
-        b = d["boards"][int(rng.integers(3))]  # a bottom board
-        s = float(rng.uniform(0.01, 0.04)) * float(rng.choice([-1, 1]))
+        b = d["boards"][int(rng.integers(3))]  # a bottom board, shifted inwards (an outer
+        # board sticking out of the outline would be a different footprint)
+        y = b["center"][1]
+        sign = -float(np.sign(y)) if abs(y) > 1e-6 else float(rng.choice([-1, 1]))
+        s = float(rng.uniform(0.01, 0.04)) * sign
         b["center"][1] += s
         out.append(f"displaced {b['name']} by {1e3 * s:+.0f} mm")
     return out
+
+
+def _chip(d: dict, b: dict, rng: np.random.Generator) -> str:
+    """Break a corner off block b (in place in d): 15-40 mm of its width, 10-30 mm deep,
+    at a random corner. The block becomes two boxes: the whole part and the notched one."""
+    (cx, cy), (sx, sy) = b["center"], b["size"]
+    w = min(float(rng.uniform(0.015, 0.04)), 0.5 * sy)
+    c = min(float(rng.uniform(0.01, 0.03)), 0.5 * sx)
+    side_x, side_y = float(rng.choice([-1, 1])), float(rng.choice([-1, 1]))
+    whole = {**b, "center": [cx, cy - side_y * w / 2], "size": [sx, sy - w]}
+    notch = {**b, "name": b["name"] + "_chipped",
+             "center": [cx - side_x * c / 2, cy + side_y * (sy - w) / 2],
+             "size": [sx - c, w]}
+    i = d["blocks"].index(b)
+    d["blocks"][i:i + 1] = [whole, notch]
+    return f"chipped {b['name']}: a corner {1e3 * w:.0f} x {1e3 * c:.0f} mm broken off"
 
 
 def _is_front(block: dict, X_BP: list[float]) -> bool:

@@ -63,9 +63,13 @@ class FinderConfig:
     # and points on the outline of a board it can reach there are not pocket conflicts
     laser_height_tolerance: float = 0.01  # m
     laser_tilt_max_deg: float = 0.75
+    max_board_points: int = 2  # ... but this many of them make a candidate ambiguous (a low
+    #   scan plane on a pallet, or boxes deeper than blocks: a 2D scan cannot tell)
     corridor_length: float = 1.0  # m in front of the entry face that must be free to dock
     corridor_points: int = 2  # real points in the corridor (no mixed pixels) that block it
     design_rounds: int = 2  # design estimate + pose refit rounds for a pallet family
+    polish_max_move: float = 0.05  # m: a joint pose-design polish moving more is not kept
+    yaw_restarts_deg: tuple[float, ...] = (-2.0, 2.0)  # family fits restarted this far off
     # local candidate lines: per cluster of points, at most this many lines
     lines_per_cluster: int = 6
     max_pallets: int = 4  # pallets found per scan at most

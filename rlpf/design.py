@@ -15,18 +15,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.frames import Pose2
-from models.pallet import PalletModel
-from models.pallet_family import SEARCHED, FamilyFace
+from models.pallet import PalletModel, rectangles_to_segments
+from models.pallet_family import BANK_STEPS, SEARCHED, FamilyFace
 from rlpf.fit import robust_cost
 from rlpf.geometry import (
     model_segments_P,
     predicted_ranges,
     range_jacobian,
     sector,
-    silhouette_information,
+    silhouette_corners,
 )
 
 SEARCH_SWEEPS = 2  # coordinate-search sweeps over the searched parameters
+COMPASS_FRACTIONS = (0.5, 0.25)  # compass steps after the bank, in bank steps
+SEGMENT_CACHE = 20000  # designs whose block outlines are kept (the bank has 5^5 = 3125)
 Design = tuple[tuple[str, float], ...]  # sorted (parameter, value) pairs; () = the nominal
 
 
@@ -55,7 +57,15 @@ class DesignSpace:
     def segments(self, design: Design = ()) -> np.ndarray:
         """Block outline segments (m, 2, 2) in P of a design at the laser height."""
         if design not in self._segments:
-            self._segments[design] = model_segments_P(self.model(design), self.z)
+            if self.family is None or not design:
+                segs = model_segments_P(self.model(design), self.z)
+            else:
+                rects = self.family.block_sections_P(self.family.full_params(dict(design)),
+                                                     self.z)
+                segs = rectangles_to_segments(rects)
+            if len(self._segments) > SEGMENT_CACHE:
+                self._segments.clear()
+            self._segments[design] = segs
         return self._segments[design]
 
     def first_looks(self) -> list[Design]:
@@ -117,6 +127,20 @@ class DesignSpace:
                         best, cur, changed = cost, trial, True
             if not changed:
                 break
+        # compass search below the bank's step: the bank's value may be half a step off
+        rg = self.family.family.ranges
+        for frac in COMPASS_FRACTIONS:
+            for k in SEARCHED:
+                step = frac * (rg[k].hi - rg[k].lo) / (BANK_STEPS - 1)
+                for v in (cur[k] - step, cur[k] + step):
+                    v = round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
+                    if v == cur[k]:
+                        continue
+                    trial = {**cur, k: v}
+                    cost = robust_cost(x, self.segments(_key(trial)), a, r, scale)
+                    if cost < best - 1e-9:
+                        best, cur = cost, trial
+                        break
         return _key(cur), best
 
     def template_model_design(self) -> Design:
@@ -130,30 +154,18 @@ def _key(p: dict[str, float]) -> Design:
 
 
 FD_STEP = 0.002  # m, finite-difference step of the design parameters
+POLISH_ITERATIONS = 4  # joint Gauss-Newton steps on pose and design after the design search
 
 
-def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
-                               ranges: np.ndarray, angles: np.ndarray, range_sigma: float,
-                               scale: float, info_pose: np.ndarray) -> np.ndarray:
-    """Covariance (3x3) of the pose with the design parameters marginalized out.
-
-    ``info_pose`` (the fit's pose information) is used where the design cannot be: no family,
-    or too few beams. The silhouette corners inform the pose, and the beams on block faces
-    inform the pose and the searched design
-    parameters jointly (range Jacobian in the design by central differences of ``FD_STEP``);
-    the family's range of each parameter is its prior, a uniform of variance (hi - lo)^2 / 12.
-    The pose covariance is the inverse of the Schur complement: a pose that trades off against
-    a block's size (a face's position against its blocks' widths) is reported as uncertain."""
-    if space.family is None or not design:
-        return np.linalg.inv(info_pose)
-    usable = ~np.isnan(ranges)
-    segs = space.segments(design)
-    idx = sector(segs, X_LP, angles, usable)
-    a, r = angles[idx], np.where(np.isnan(ranges[idx]), np.inf, ranges[idx])
+def _joint_jacobian(space: DesignSpace, cur: dict, X_LP: Pose2, a: np.ndarray, r: np.ndarray,
+                    scale: float):
+    """Residuals and Jacobians (pose; searched design parameters by central differences) of
+    the stable beams on block faces within ``scale`` of the model."""
+    segs = space.segments(_key(cur))
     rh, hit = predicted_ranges(segs, X_LP, a)
     with np.errstate(invalid="ignore"):
-        ok = np.isfinite(rh) & np.isfinite(r) & (np.abs(r - rh) < scale)
-    cur = dict(design)
+        e = r - rh
+        ok = np.isfinite(rh) & np.isfinite(r) & (np.abs(e) < scale)
     cols, keys = [], []
     for k in SEARCHED:
         rg = space.family.family.ranges[k]
@@ -168,15 +180,142 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
             cols.append(np.where(same, (r_hi - r_lo) / (hi - lo), 0.0))
         keys.append(k)
     if not keys or ok.sum() < 3:
-        return np.linalg.inv(info_pose)
+        return None
     J_p = range_jacobian(segs, X_LP, a[ok], hit[ok])
-    J_d = np.stack(cols, axis=1)[ok]
+    return e[ok], J_p, np.stack(cols, axis=1)[ok], keys
+
+
+def _prior(space: DesignSpace, keys: list[str]) -> np.ndarray:
+    r = space.family.family.ranges
+    return np.diag([12.0 / (r[k].hi - r[k].lo) ** 2 for k in keys])
+
+
+def _beams(space: DesignSpace, design: Design, X_LP: Pose2, ranges, angles):
+    usable = ~np.isnan(ranges)
+    idx = sector(space.segments(design), X_LP, angles, usable)
+    return angles[idx], np.where(np.isnan(ranges[idx]), np.inf, ranges[idx])
+
+
+def _silhouette_targets(segs: np.ndarray, X_LP: Pose2, angles: np.ndarray,
+                        ranges: np.ndarray, scale: float, sil: np.ndarray) -> np.ndarray:
+    """Bearing (rad) at which the scan puts each silhouette corner ``sil`` of the model: the
+    middle between the last beam on the block and the first beam behind it (NaN where the scan
+    shows no such transition within 3 beams of the model's corner)."""
+    corners = X_LP @ segs[sil, 0]
+    phi = np.arctan2(corners[:, 1], corners[:, 0])
+    r_c = np.hypot(corners[:, 0], corners[:, 1])
+    out = np.full(len(sil), np.nan)
+    if len(angles) < 2:
+        return out
+    d = float(np.median(np.diff(angles)))
+    r_data = np.where(np.isnan(ranges), np.inf, ranges)
+    for n, (ph, rc) in enumerate(zip(phi, r_c, strict=True)):
+        i0 = int(np.clip(np.searchsorted(angles, ph), 3, len(angles) - 4))
+        k = np.arange(i0 - 3, i0 + 4)
+        rh, _ = predicted_ranges(segs, X_LP, angles[k])
+        with np.errstate(invalid="ignore"):
+            on = np.abs(r_data[k] - rh) < scale
+            behind = ~(r_data[k] < rc + 0.05)
+        side = np.sign(ph - angles[k])  # +1: beam before the corner (smaller bearing)
+        # the block is on the side where the model's beams hit near the corner's range
+        blk_before = np.isfinite(rh[side > 0]).sum() >= np.isfinite(rh[side < 0]).sum()
+        for j in range(len(k) - 1):
+            a_on, b_on = (j, j + 1) if blk_before else (j + 1, j)
+            if on[a_on] and behind[b_on]:
+                out[n] = 0.5 * (angles[k[j]] + angles[k[j + 1]])
+                if abs(out[n] - ph) > 2 * d:
+                    out[n] = np.nan
+                break
+    return out
+
+
+def polish(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
+           angles: np.ndarray, range_sigma: float, scale: float) -> tuple[Pose2, Design]:
+    """Joint Gauss-Newton steps on the pose and the (continuous) design parameters from the
+    bank's best: the range residuals of the beams on block faces, and the bearing residuals of
+    the silhouette corners (where the scan puts each edge between two beams, variance
+    dtheta^2 / 12), with the family's ranges as bounds and their uniform prior. The range cost
+    alone is flat along a face between beams, and the design search at a fixed pose trades a
+    face's position against its blocks' widths; the corners fix both."""
+    if space.family is None or not design:
+        return X_LP, design
+    cur = dict(design)
     w = 1.0 / max(range_sigma, 1e-4) ** 2
-    prior = np.diag([12.0 / (space.family.family.ranges[k].hi
-                             - space.family.family.ranges[k].lo) ** 2 for k in keys])
-    # the joint information: silhouette corners (pose only), ranges (pose and design), prior
-    A = silhouette_information(segs, X_LP, angles) + J_p.T @ J_p * w
-    B = J_p.T @ J_d * w
-    D = J_d.T @ J_d * w + prior
-    schur = A - B @ np.linalg.solve(D, B.T)
-    return np.linalg.inv(schur)
+    rg = space.family.family.ranges
+    for _ in range(POLISH_ITERATIONS):
+        a, r = _beams(space, _key(cur), X_LP, ranges, angles)
+        jac = _joint_jacobian(space, cur, X_LP, a, r, scale)
+        if jac is None:
+            break
+        e, J_p, J_d, keys = jac
+        J = np.hstack([J_p, J_d])
+        H, g = J.T @ J * w, J.T @ e * w
+        segs = space.segments(_key(cur))
+        sc = silhouette_corners(segs, X_LP, angles)
+        if sc is not None:
+            sil, g_p, d_dp, w_b = sc
+            target = _silhouette_targets(segs, X_LP, angles, ranges, scale, sil)
+            ok = np.isfinite(target)
+            if ok.any():
+                c = X_LP @ segs[sil[ok], 0]
+                e_s = np.angle(np.exp(1j * (target[ok] - np.arctan2(c[:, 1], c[:, 0]))))
+                G = np.hstack([g_p[ok], _corner_design_jacobian(space, cur, keys, X_LP,
+                                                                sil[ok], d_dp[ok])])
+                H, g = H + G.T @ G * w_b, g + G.T @ e_s * w_b
+        H[3:, 3:] += _prior(space, keys)
+        dx = np.linalg.solve(H + 1e-12 * np.eye(len(H)), g)
+        X_LP = Pose2(X_LP.x + dx[0], X_LP.y + dx[1], X_LP.yaw + dx[2])
+        for k, dk in zip(keys, dx[3:], strict=True):
+            cur[k] = round(float(np.clip(cur[k] + dk, rg[k].lo, rg[k].hi)), 4)
+        if np.all(np.abs(dx[:3]) < 1e-4):
+            break
+    return X_LP, _key(cur)
+
+
+def _corner_design_jacobian(space: DesignSpace, cur: dict, keys: list[str], X_LP: Pose2,
+                            sil: np.ndarray, d_dp: np.ndarray) -> np.ndarray:
+    """d bearing / d design parameter (n, len(keys)) of the corners ``sil``, by central
+    differences of their positions in P."""
+    R = X_LP.rotation()
+    rg = space.family.family.ranges
+    out = np.zeros((len(sil), len(keys)))
+    for j, k in enumerate(keys):
+        lo, hi = max(cur[k] - FD_STEP, rg[k].lo), min(cur[k] + FD_STEP, rg[k].hi)
+        c_lo = space.segments(_key({**cur, k: lo}))[sil, 0]
+        c_hi = space.segments(_key({**cur, k: hi}))[sil, 0]
+        out[:, j] = np.einsum("ij,ij->i", d_dp, (c_hi - c_lo) @ R.T) / (hi - lo)
+    return out
+
+
+def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
+                               ranges: np.ndarray, angles: np.ndarray, range_sigma: float,
+                               scale: float, info_pose: np.ndarray) -> np.ndarray:
+    """Covariance (3x3) of the pose with the design parameters marginalized out.
+
+    The joint information on (pose, searched design parameters): the beams on block faces
+    (range Jacobian; in the design by central differences of ``FD_STEP``), the silhouette
+    corners (bearing Jacobian; a corner moves with the design too: an opening's edge is a block
+    width away from the pallet's side), and the family's range of each parameter as its prior,
+    a uniform of variance (hi - lo)^2 / 12. The pose covariance is the inverse of the Schur
+    complement: a pose that trades off against a block's size (a face's position against its
+    blocks' widths) is reported as uncertain. ``info_pose`` (the fit's pose information) is
+    used where there is no design to marginalize (a drawing, or too few beams)."""
+    if space.family is None or not design:
+        return np.linalg.inv(info_pose)
+    a, r = _beams(space, design, X_LP, ranges, angles)
+    cur = dict(design)
+    jac = _joint_jacobian(space, cur, X_LP, a, r, scale)
+    if jac is None:
+        return np.linalg.inv(info_pose)
+    _, J_p, J_d, keys = jac
+    w = 1.0 / max(range_sigma, 1e-4) ** 2
+    H = np.hstack([J_p, J_d]).T @ np.hstack([J_p, J_d]) * w
+    H[3:, 3:] += _prior(space, keys)
+    segs = space.segments(design)
+    sc = silhouette_corners(segs, X_LP, angles)
+    if sc is not None:
+        sil, g_p, d_dp, w_b = sc
+        G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp)])
+        H += G.T @ G * w_b
+    A, B, D = H[:3, :3], H[:3, 3:], H[3:, 3:]
+    return np.linalg.inv(A - B @ np.linalg.solve(D, B.T))

@@ -24,9 +24,9 @@ from models.polygons import convex_polygons_intersect
 from models.scanner import ScannerSpec, load_scanner
 from rlpf import camera_consensus
 from rlpf.config import ConfigError, FinderConfig
-from rlpf.design import Design, DesignSpace, design_marginal_covariance
-from rlpf.fit import FitResult, refine
-from rlpf.geometry import point_segment_distance, segments_in_L
+from rlpf.design import Design, DesignSpace, design_marginal_covariance, polish
+from rlpf.fit import FitResult, refine, robust_cost
+from rlpf.geometry import point_segment_distance, sector, segments_in_L
 from rlpf.laserscan import LaserScan
 from rlpf.orientations import FaceLine, find_face_lines_local
 from rlpf.pcp import (
@@ -507,8 +507,7 @@ class PalletFinder:
         pr = replace(pr, n_conflicts=conflicts)
         c.pcp_result, c.pcp, c.n_simulated = pr, pr.pcp, pr.n_simulated
         c.status, c.reason = self._gate(c, fit, pr)
-        if c.status == ACCEPTED and n_boards > max(cfg.max_conflicts,
-                                                   int(cfg.max_conflict_fraction * pr.n_simulated)):
+        if c.status == ACCEPTED and n_boards >= cfg.max_board_points:
             c.status, c.reason = AMBIGUOUS, (
                 f"{n_boards} scan points where only a grazed bottom board (a low scan plane) "
                 "or blocks deeper than a pallet's explain them; needs the camera consensus")
@@ -546,8 +545,11 @@ class PalletFinder:
         return best
 
     def _fit(self, c: Candidate, design: Design, ranges, angles) -> tuple[FitResult, Design]:
-        """Direct-search fit of the pose; for a family, the design estimated at the fitted
-        pose and the pose refitted with it (rlpf.design)."""
+        """Direct-search fit of the pose; for a family, the design estimated with it
+        (``_fit_design``), restarted from the yaws ``cfg.yaw_restarts_deg`` away (a face seen
+        by few beams gives a yaw a degree or two off, from which the alternation of pose fit and
+        design search does not come back): the lowest beam-range cost over one fixed sector of
+        beams wins."""
         cfg = self.config
         space = self.spaces[c.pallet]
         sigma = self.sensor.noise.range_sigma
@@ -557,6 +559,26 @@ class PalletFinder:
                      max_evals=cfg.fit_max_evals)
         if space.family is None:
             return fit, design
+        idx = sector(space.segments(space.template_model_design()), fit.X_LP, angles,
+                     ~np.isnan(ranges), margin=np.radians(5.0))
+        a, r = angles[idx], np.where(np.isnan(ranges[idx]), np.inf, ranges[idx])
+        best = None
+        for dyaw in (0.0, *cfg.yaw_restarts_deg):
+            X0 = Pose2(fit.X_LP.x, fit.X_LP.y, fit.X_LP.yaw + np.radians(dyaw))
+            f, d = self._fit_design(space, design, X0, ranges, angles)
+            cost = robust_cost(f.X_LP.to_array(), space.segments(d), a, r, scale)
+            if best is None or cost < best[0] - 1e-9:
+                best = (cost, f, d)
+        return best[1], best[2]
+
+    def _fit_design(self, space: DesignSpace, design: Design, X0: Pose2, ranges,
+                    angles) -> tuple[FitResult, Design]:
+        """From pose X0: rounds of design search and pose refit, then the joint polish."""
+        cfg = self.config
+        sigma = self.sensor.noise.range_sigma
+        scale = max(3 * sigma, 0.015)
+        fit = refine(space.segments(design), ranges, angles, X0, sigma, coarse_scales=(),
+                     final_scale=scale, max_evals=cfg.fit_max_evals)
         for _ in range(cfg.design_rounds):
             new, _ = space.estimate(fit.X_LP, design, ranges, angles, scale)
             if new == design:
@@ -564,6 +586,10 @@ class PalletFinder:
             design = new
             fit = refine(space.segments(design), ranges, angles, fit.X_LP, sigma,
                          coarse_scales=(), final_scale=scale, max_evals=cfg.fit_max_evals)
+        X, polished = polish(space, design, fit.X_LP, ranges, angles, sigma, scale)
+        moved = np.hypot(X.x - fit.X_LP.x, X.y - fit.X_LP.y)
+        if moved < cfg.polish_max_move and np.all(np.isfinite(X.to_array())):
+            fit, design = replace(fit, X_LP=Pose2(X.x, X.y, float(wrap_angle(X.yaw)))), polished
         return fit, design
 
     def _gate(self, c: Candidate, fit: FitResult, pr: PcpResult) -> tuple[CandidateStatus, str]:

@@ -84,20 +84,17 @@ def range_jacobian(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
     return J
 
 
-def silhouette_information(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
-                           depth_step: float = 0.05) -> np.ndarray:
-    """Fisher information (3x3, on x, y, yaw of X_LP) from the block corners that the beams
-    see as silhouette edges (a block against a farther surface or no return).
-
-    The range of a beam says nothing about where, between two beams, such a corner is: its
-    bearing is known up to the beam spacing dtheta, a uniform error of variance
-    dtheta^2 / 12, taken here as Gaussian. This is what makes the position along a face
-    observable at all (the ranges of the face alone only fix its line).
-    """
+def silhouette_corners(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
+                       depth_step: float = 0.05):
+    """The block corners that the beams see as silhouette edges (a block against a farther
+    surface or no return): indices into ``segments_P[:, 0]`` (each outline segment starts at
+    one corner), the gradients of their bearings in L with respect to the pose (n, 3: x, y,
+    yaw of X_LP) and to their position in L (n, 2), and the information weight 12 / dtheta^2
+    of a bearing (rad^-2). None when there are none."""
     dtheta = float(np.median(np.diff(angles))) if len(angles) > 1 else 0.0
     if dtheta <= 0:
-        return np.zeros((3, 3))
-    corners_P = np.unique(np.round(segments_P.reshape(-1, 2), 9), axis=0)
+        return None
+    corners_P = segments_P[:, 0]
     p = X_LP @ corners_P
     r = np.hypot(p[:, 0], p[:, 1])
     phi = np.arctan2(p[:, 1], p[:, 0])
@@ -106,15 +103,31 @@ def silhouette_information(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarr
     hi, _ = predicted_ranges(segments_P, X_LP, phi + eps)
     near = np.minimum(lo, hi)
     far = np.maximum(lo, hi)
-    sil = (np.abs(near - r) < 1e-3) & (far > r + depth_step)
-    if not sil.any():
-        return np.zeros((3, 3))
+    sil = np.flatnonzero((np.abs(near - r) < 1e-3) & (far > r + depth_step))
+    if len(sil) == 0:
+        return None
     ps, rs = p[sil], r[sil]
-    t = X_LP.translation()
-    q = ps - t  # R p_P
-    g = np.stack([-ps[:, 1] / rs**2, ps[:, 0] / rs**2,
-                  (ps[:, 1] * q[:, 1] + ps[:, 0] * q[:, 0]) / rs**2], axis=1)
-    return (g.T @ g) * 12.0 / dtheta**2
+    q = ps - X_LP.translation()  # R p_P
+    d_dp = np.stack([-ps[:, 1] / rs**2, ps[:, 0] / rs**2], axis=1)
+    g = np.column_stack([d_dp, (ps[:, 1] * q[:, 1] + ps[:, 0] * q[:, 0]) / rs**2])
+    return sil, g, d_dp, 12.0 / dtheta**2
+
+
+def silhouette_information(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
+                           depth_step: float = 0.05) -> np.ndarray:
+    """Fisher information (3x3, on x, y, yaw of X_LP) from the block corners that the beams
+    see as silhouette edges (``silhouette_corners``).
+
+    The range of a beam says nothing about where, between two beams, such a corner is: its
+    bearing is known up to the beam spacing dtheta, a uniform error of variance
+    dtheta^2 / 12, taken here as Gaussian. This is what makes the position along a face
+    observable at all (the ranges of the face alone only fix its line).
+    """
+    sc = silhouette_corners(segments_P, X_LP, angles, depth_step)
+    if sc is None:
+        return np.zeros((3, 3))
+    _, g, _, w = sc
+    return (g.T @ g) * w
 
 
 def sector(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray, valid: np.ndarray,

@@ -6,6 +6,8 @@
 3. Detection over random catalogue scenarios with the laser alone: correct, missed (and why),
    false positives; disturber clusters that pass 80% must be ambiguous, never accepted.
 4. Time per scan, median and p99, per stage, S300 and nanoScan3, one and three pallets.
+5. The as-built class (pallets from the families, tilted scan plane, blocked faces), on seeds
+   looked at while tuning and on held-out seeds, for the S300 and the nanoScan3.
 """
 
 from __future__ import annotations
@@ -272,6 +274,93 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     res["crlb-s300"] = cramer_rao("s300", 100 if quick else 500, seed)
     res["detection-s300"] = detection("s300", 60 if quick else 300, seed)
     res["detection-nanoscan3"] = detection("nanoscan3", 60 if quick else 300, seed)
+    for sensor in ("s300", "nanoscan3"):
+        n = 40 if quick else 300
+        res[f"as-built-tuning-{sensor}"] = as_built_detection(sensor, n, TUNING_SEEDS.start,
+                                                              "seeds looked at while tuning")
+        res[f"as-built-held-out-{sensor}"] = as_built_detection(sensor, n, HELD_OUT_SEED0,
+                                                                "held out")
     res["speed"] = speed(quick, seed)
     write_json(out, res)
     return 0
+
+
+AS_BUILT_FINDER = ("block-1200x800-800", "block-1200x800-1200", "block-1200x1000-1000",
+                   "block-1200x1000-1200")
+TUNING_SEEDS = range(0, 1000)  # as-built seeds looked at while tuning; the held-out set
+HELD_OUT_SEED0 = 1_000_000  # starts here and was not looked at
+
+
+def _nearest_face(det, faces) -> tuple[float, float]:
+    """Distance (m) and |yaw error| (rad) of a detection to the nearest true face."""
+    return min((float(np.hypot(det.X_LP.x - F.x, det.X_LP.y - F.y)),
+                abs(float(wrap_angle(det.X_LP.yaw - F.yaw)))) for F in faces)
+
+
+def as_built_detection(sensor: str, n: int, seed0: int, label: str) -> dict:
+    """The as-built class (``sim.as_built``): pallets drawn from the families, a tilted scan
+    plane, clutter, disturbers, people, blocked faces; the finder looks for the families (its
+    designs are never the world's pallet). Counts per scene: the pallet found (within 10 cm of
+    its entry face), found as blocked, missed (unoccluded and within 4 m, or not), phantoms
+    (accepted with no true face within 30 cm), accepted with a pose error beyond 3 cm / 1 deg."""
+    spec = load_scanner(sensor)
+    finder = PalletFinder(list(AS_BUILT_FINDER), spec)
+    c, miss = Counter(), Counter()
+    errs, times = [], []
+    for k in range(n):
+        sc = random_scenario(seed0 + k, classes=["as-built"], lighting=["normal"])
+        r, _ = sc.scan(spec, np.random.default_rng([seed0 + k, 11]))
+        t = time.perf_counter()
+        res = finder.find(LaserScan.from_spec(spec, r))
+        times.append(1e3 * (time.perf_counter() - t))
+        faces = face_poses(sc, 0)
+        X = sc.X_LP(0)
+        blocked_truth = "blocked" in sc.tags
+        for det in res.detections:
+            d, a = _nearest_face(det, faces)
+            if d >= 0.3:
+                c["phantoms (accepted, no pallet within 30 cm)"] += 1
+            elif d > 0.03 or a > np.radians(1.0):
+                c["accepted with pose error > 3 cm / 1 deg"] += 1
+        hit = [dt for dt in res.detections + res.blocked
+               if np.hypot(dt.X_LP.x - X.x, dt.X_LP.y - X.y) < 0.10]
+        eligible = (np.hypot(X.x, X.y) <= 4.0 and visibility(sc, 0, spec) >= 0.8)
+        if blocked_truth:
+            c["blocked scenes"] += 1
+            if any(dt.status != "blocked" for dt in hit):
+                c["blocked pallet reported dockable"] += 1
+            elif hit:
+                c["blocked pallet reported blocked"] += 1
+            continue
+        c["free pallets, unoccluded within 4 m"] += eligible
+        if hit and hit[0].status == "accepted":
+            c["found (free, eligible)"] += eligible
+            d, a = _nearest_face(hit[0], faces)
+            errs.append((1e3 * d, np.degrees(a)))
+        elif eligible:
+            near = [q for q in res.candidates if q.X_LP is not None and np.hypot(
+                q.X_LP.x - X.x, q.X_LP.y - X.y) < 0.15]
+            miss[near[0].status + ": " + near[0].reason.split("(")[0].split(":")[0][:50]
+                 if near else "no candidate"] += 1
+    e = np.array(errs).reshape(-1, 2)
+    rate = c["found (free, eligible)"] / max(c["free pallets, unoccluded within 4 m"], 1)
+    rows = [[k, v] for k, v in c.items()]
+    rows.append(["detection rate (goal >= 99 %)", f"{100 * rate:.1f} %"])
+    if len(e):
+        rows += [["position error median / p95 / max mm",
+                  f"{np.median(e[:, 0]):.1f} / {pct(e[:, 0], 95):.1f} / {e[:, 0].max():.1f}"],
+                 ["yaw error median / p95 / max deg",
+                  f"{np.median(e[:, 1]):.2f} / {pct(e[:, 1], 95):.2f} / {e[:, 1].max():.2f}"]]
+    rows.append(["time per scan median / p99 ms", f"{np.median(times):.1f} / "
+                                                  f"{pct(times, 99):.1f}"])
+    ok = (rate >= 0.99 and c["phantoms (accepted, no pallet within 30 cm)"] == 0
+          and c["accepted with pose error > 3 cm / 1 deg"] == 0
+          and c["blocked pallet reported dockable"] == 0)
+    table(f"As-built pallets ({label}, seeds {seed0}..{seed0 + n - 1}), {spec.name}, finder "
+          f"looks for {', '.join(AS_BUILT_FINDER)}", ["", "value"], rows,
+          f"goals: >= 99 % found, 0 phantoms, 0 poses beyond 3 cm / 1 deg, 0 blocked reported "
+          f"dockable: {'PASS' if ok else 'FAIL'}")
+    table("Misses of eligible free pallets", ["cause", "count"],
+          [[k, v] for k, v in miss.most_common()] or [["(none)", 0]])
+    return {"counts": dict(c), "misses": dict(miss), "rate": rate, "pass": bool(ok),
+            "errors_mm_deg": e.tolist(), "time_ms_median": float(np.median(times))}
