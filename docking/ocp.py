@@ -41,7 +41,7 @@ from pydrake.solvers import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from docking.collocation import HermiteSimpson
+from docking.collocation import HermiteSimpson, f_values
 from docking.dynamics import (
     DELTA,
     FX,
@@ -114,6 +114,11 @@ UNREACHABLE_CANDIDATES = (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
 # SNOPT / IPOPT (quasi-Newton) on the MathematicalProgram (``OcpSettings.solver``)
 INTERFACE_METHODS = ("ipm", "ipopt_exact")
 METHODS = (*INTERFACE_METHODS, "nlp")
+# the fastest at equal success, measured by ``bench ocp`` (issue 12; 150 problems per N):
+# cold, IPOPT with exact Hessians (N = 40: 2 failures in 150 against the interior point's 12,
+# and faster at N = 20 / 40); warm, the interior point (~0.6x IPOPT's time at N = 40 / 80)
+MEASURED_COLD_METHOD = "ipopt_exact"
+MEASURED_WARM_METHOD = "ipm"
 
 
 @dataclass(frozen=True)
@@ -189,8 +194,12 @@ class OcpSettings:
     accuracy_pos: float = 0.01  # m, largest accepted estimated end error of the integrated plan
     accuracy_yaw: float = np.radians(0.2)  # rad
     accuracy_substeps: int = 8  # RK4 steps per segment for the error estimate
-    # "ipm": the exact-Hessian interior-point solver of docking/ipm.py first, the NLP solver
-    # (``solver``) as the fallback when it does not converge; "nlp": the NLP solver only
+    # a solver of the NLP interface first, Drake's NLP solver (``solver``) as the fallback when
+    # it does not converge: "ipopt_exact" (IPOPT with exact Hessians, docking/casadi_ipopt.py)
+    # or "ipm" (the hand-written interior point, docking/ipm.py); "nlp": the NLP solver only.
+    # Measured (``bench ocp``, issue 12): cold, IPOPT wins (MEASURED_COLD_METHOD); warm, the
+    # interior point. The field's default stays "ipm" until the closed loop's modelled compute
+    # time (sim/closed_loop/planner.py counts interior-point iterations) knows IPOPT's
     cold_method: str = "ipm"
     warm_method: str = "ipm"
     ipm_max_iter: int = 60  # interior-point iterations of a warm re-solve (and its restart)
@@ -920,26 +929,32 @@ class DockingOcp:
         z_k+1; they are propagated to the end with the discrete sensitivities of the
         collocation, dz_k+1/dz_k = -(dd_k/dz_k+1)^-1 dd_k/dz_k, taken from the analytic defect
         Jacobians: e_end = sum_k Phi(N, k+1) e_k (first order). A few ms at N = 40."""
-        N, m = self.N, self.settings.accuracy_substeps
+        N, m = len(plan.t) - 1, self.settings.accuracy_substeps
         h = plan.T / N / m
-        z = plan.z[:-1, :NX].T.copy()  # (11, N)
-        w0, w1 = plan.w[:-1].T, plan.w[1:].T
         p = self.params
+        z = plan.z[:-1, :NX].copy()  # (N, 11)
+        w0, w1 = plan.w[:-1], plan.w[1:]
+
+        def f(zz, ww):  # the compiled kernels (numpy without a compiler)
+            return f_values(zz, ww, p)[:, :NX]
+
         for i in range(m):
             wa = w0 + (w1 - w0) * (i / m)
             wm = w0 + (w1 - w0) * ((i + 0.5) / m)
             wb = w0 + (w1 - w0) * ((i + 1) / m)
-            k1 = vehicle_dynamics(z, wa, p)
-            k2 = vehicle_dynamics(z + 0.5 * h * k1, wm, p)
-            k3 = vehicle_dynamics(z + 0.5 * h * k2, wm, p)
-            k4 = vehicle_dynamics(z + h * k3, wb, p)
+            k1 = f(z, wa)
+            k2 = f(z + 0.5 * h * k1, wm)
+            k3 = f(z + 0.5 * h * k2, wm)
+            k4 = f(z + h * k3, wb)
             z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         e = np.zeros((N, NZ))
-        e[:, :NX] = z.T - plan.z[1:, :NX]  # local errors
-        ev = self.hs.evaluate(plan.z, plan.w, plan.T, True)
+        e[:, :NX] = z - plan.z[1:, :NX]  # local errors
+        hs = self.hs if N == self.N else HermiteSimpson(N, p)
+        ev = hs.evaluate(plan.z, plan.w, plan.T, True)
+        phi = -np.linalg.solve(ev["D1"][:, :, :NZ], ev["D0"][:, :, :NZ])  # (N, 12, 12)
         err = np.zeros(NZ)
         for k in range(N):
-            err = -np.linalg.solve(ev["D1"][k, :, :NZ], ev["D0"][k, :, :NZ] @ err) + e[k]
+            err = phi[k] @ err + e[k]
         return float(np.hypot(err[X], err[Y])), float(abs(err[PSI]))
 
     def _shifted_guess(self, last: DockingPlan, z0: np.ndarray, end: np.ndarray):
@@ -987,5 +1002,6 @@ def plan_summary(plan: DockingPlan) -> dict:
                       "psi": float(plan.start[PSI]), "u": float(plan.start[U])}}
 
 
-__all__ = ["DockingInputError", "DockingOcp", "DockingPlan", "METHODS", "OcpSettings",
+__all__ = ["DockingInputError", "DockingOcp", "DockingPlan", "MEASURED_COLD_METHOD",
+           "MEASURED_WARM_METHOD", "METHODS", "OcpSettings",
            "OcpWeights", "PlanStatus", "SolveOptions", "plan_summary"]

@@ -128,3 +128,17 @@ def test_cli_plan_errors_exit_2_and_negative_numbers_parse(tmp_path, capsys):
     assert main(["plan", "--pallet", "6.8,-0.4,0.1", "--from", "-0.5,-0.2,-0.05,0", "--knots",
                  "20", "--no-verify", "--out", str(out)]) == 0
     assert out.is_file()
+
+
+@pytest.mark.parametrize("method", ["ipopt_exact", "ipm"])
+def test_figure13_is_unchanged(spec, method):
+    """The paper's Figure 13 manoeuvre (pallet face 4 m ahead of the fork tips, start at rest
+    at +-20 deg, N = 40) with either solver: T 4.239 s, s 4.461 m, J 2.029."""
+    ocp = DockingOcp(spec, OcpSettings(knots=40))
+    pallet = Pose2(spec.forks.tip_x + 4.0, 0.0, 0.0)
+    for psi0 in (20.0, -20.0):
+        p = ocp.solve([0.0, 0.0, np.radians(psi0), 0.0], pallet, warm_start=False,
+                      options=SolveOptions(method=method, fallback=False))
+        assert p.success, p.reason
+        assert (round(p.T, 3), round(p.distance, 3), round(p.cost["J"], 3)) == (
+            4.239, 4.461, 2.029)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from docking.dynamics import NX
-from docking.ocp import DockingOcp, DockingPlan, OcpSettings, SolveOptions
+from docking.ocp import MEASURED_COLD_METHOD, DockingOcp, DockingPlan, OcpSettings, SolveOptions
 from docking.verify import simulate_plan
 from models.frames import Pose2
 from models.vehicle import load_vehicle
@@ -160,7 +160,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     report: dict = {"vehicle": spec.name, "quick": quick, "seed": seed}
     tip = spec.forks.tip_x
     # 1. Figure 13 -----------------------------------------------------------------------------
-    ocp = DockingOcp(spec, OcpSettings(knots=40))
+    ocp = DockingOcp(spec, OcpSettings(knots=40, cold_method=MEASURED_COLD_METHOD))
     pallet = Pose2(tip + FIG13_AHEAD, 0.0, 0.0)
     fig_plans, rows = [], []
     for psi0 in FIG13_HEADINGS:
@@ -171,8 +171,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
                      c.get("J", float("nan")), c.get("time", 0.0), c.get("distance", 0.0),
                      c.get("steer", 0.0), c.get("drive", 0.0), plan.solve_time * 1e3])
     _table(f"Figure 13: pallet X_VP = ({pallet.x:.2f}, 0, 0) (face {FIG13_AHEAD} m ahead of the "
-           "fork tips), start at rest, N = 40, default solver (interior point, SNOPT "
-           "fallback)",
+           f"fork tips), start at rest, N = 40, cold {MEASURED_COLD_METHOD} (SNOPT fallback)",
            ["psi0 [deg]", "status", "T [s]", "s [m]", "J", "wT*T", "wS*s", "steer", "drive",
             "solve [ms]"], rows)
     report["figure13"] = [dict(zip(["psi0_deg", "status", "T", "s", "J", "J_time", "J_dist",

@@ -59,7 +59,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--png", default=None, help="also plot the manoeuvre (Figure 13 style)")
     p.add_argument("--solver", choices=("default", "ipm", "ipopt_exact", "snopt", "ipopt"),
                    default="default",
-                   help="default: the OCP's default path (see docs/vehicle_model.md); ipm: the "
+                   help="default: the measured fastest cold path, IPOPT with exact Hessians "
+                        "(docs/vehicle_model.md); ipm: the "
                         "hand-written interior point; ipopt_exact: IPOPT with exact Hessians "
                         "(both with SNOPT as the fallback); snopt / ipopt: Drake's NLP solver "
                         "alone")
@@ -78,7 +79,13 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from docking.ocp import DockingOcp, OcpSettings, OcpWeights, PlanStatus
+    from docking.ocp import (
+        MEASURED_COLD_METHOD,
+        DockingOcp,
+        OcpSettings,
+        OcpWeights,
+        PlanStatus,
+    )
     from docking.profile import check_writable, sidecar_path, write_profile
     from models.frames import Pose2
     from models.vehicle import load_vehicle
@@ -98,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     check_writable(outputs, args.force)  # refuse before spending time on the solve
     spec = load_vehicle(args.vehicle)
     settings = OcpSettings(knots=args.knots, entry_speed=args.entry_speed,
-                           standoff=args.standoff)
+                           standoff=args.standoff, cold_method=MEASURED_COLD_METHOD)
     if args.solver in ("snopt", "ipopt"):
         settings = replace(settings, solver=args.solver, cold_method="nlp")
     elif args.solver != "default":
