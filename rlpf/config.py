@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 
 from models.errors import RlpfDockError
+from rlpf.camera_consensus import ConsensusConfig
 
 
 class ConfigError(RlpfDockError, ValueError):
@@ -77,6 +78,7 @@ class FinderConfig:
     #   at least pcp_accept - this is a rival hypothesis: both ambiguous (see PalletFinder)
     duplicate_distance: float = 0.10  # m: candidates closer than this are one pallet
     duplicate_angle_deg: float = 5.0
+    consensus: ConsensusConfig = field(default_factory=ConsensusConfig)  # the camera's gates
 
     def __post_init__(self) -> None:
         if self.resolution <= 0 or self.resolution > 0.2:
@@ -93,4 +95,4 @@ class FinderConfig:
         bad = set(kw) - names
         if bad:
             raise ConfigError(f"unknown finder parameter(s): {', '.join(sorted(bad))}")
-        return FinderConfig(**{**asdict(self), **kw})
+        return replace(self, **kw)

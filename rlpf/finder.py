@@ -142,6 +142,35 @@ class FindResult:
                 "timing_ms": self.timing_ms, "beams": self.beam_counts}
 
 
+@dataclass
+class ScanContext:
+    """What one scan gives every candidate of one ``PalletFinder.find`` call, and the
+    judgements so far (a fresh one per scan: the finder keeps no state between scans)."""
+
+    angles: np.ndarray  # rad, beam angles in L
+    ranges: np.ndarray  # m; inf: no return or out of limits, NaN: ignored
+    points: np.ndarray  # (n, 2) valid returns in L (m)
+    mixed: np.ndarray  # (n,) bool: may be a mixed pixel (see mixed_pixel_candidates)
+    tree: cKDTree  # over points
+    beam_spacing: float  # rad
+    image: np.ndarray | None
+    camera: object
+    timing: dict[str, float]  # s per stage
+    debug: dict
+    prepared: object = None  # camera_consensus.PreparedImage, once an image is judged
+    candidates: list[Candidate] = field(default_factory=list)
+    detections: list[Detection] = field(default_factory=list)
+    blocked: list[Detection] = field(default_factory=list)
+    claimed: list[Candidate] = field(default_factory=list)  # accepted, ambiguous, blocked
+
+    def drop_detection(self, c: Candidate) -> None:
+        self.detections[:] = [d for d in self.detections if d.X_LP is not c.X_LP]
+
+
+def _detection(c: Candidate) -> Detection:
+    return Detection(c.pallet, c.X_LP, float(c.pcp), c.covariance, c.status, c.reason)
+
+
 SELECTION: dict[str, Callable[[Detection], float]] = {
     "nearest": lambda d: d.distance,
     "head-on": lambda d: d.off_axis,
@@ -233,137 +262,146 @@ class PalletFinder:
         """Run RLPF on one scan. ``image``/``camera`` feed the camera consensus of ambiguous
         candidates (when a consensus is available; otherwise they stay ambiguous)."""
         cfg = self.config
-        self._beam_spacing = scan.angle_increment
-        self._prepared = None  # the image's checks and camera-LRF points, once per scan
-        timing = {k: 0.0 for k in ("pixelize", "hough", "template", "fit", "pcp", "total")}
         t_start = time.perf_counter()
-        counts = scan.counts()
-        angles = scan.angles()
+        ctx = self._context(scan, image, camera)
+        available = np.ones(len(ctx.points), dtype=bool)
+        for _ in range(cfg.max_pallets):
+            progress = self._search_pass(ctx, available)
+            for c in ctx.claimed:
+                available &= ~self._points_of(c, ctx.points)
+            if not progress or len(ctx.detections) >= cfg.max_pallets:
+                break
+        ctx.detections.sort(key=self.select)
+        ctx.timing["total"] = time.perf_counter() - t_start
+        return FindResult(ctx.detections, ctx.candidates,
+                          {k: 1e3 * v for k, v in ctx.timing.items()}, scan.counts(), ctx.debug,
+                          ctx.blocked)
+
+    def _context(self, scan: LaserScan, image, camera) -> ScanContext:
+        """What every candidate of this scan shares (built once per ``find``)."""
         ranges = np.where(scan.valid_mask(), scan.ranges,
                           np.where(np.isnan(scan.ranges), np.nan, np.inf))
         points, beam_idx = scan.points()
-        self._points = points
-        self._mixed = mixed_pixel_candidates(scan.ranges, beam_idx, self.coupling_distance)
         tree = cKDTree(points) if len(points) else cKDTree(np.zeros((1, 2)) + 1e9)
-        available = np.ones(len(points), dtype=bool)
-        candidates: list[Candidate] = []
-        detections: list[Detection] = []
-        blocked: list[Detection] = []
-        claimed: list[Candidate] = []  # accepted or ambiguous: their points are taken
-        debug: dict = {"lines": [], "grid": None, "matches": []}
-        for _ in range(cfg.max_pallets):
-            t = time.perf_counter()
-            grid, inside = pixelize(points[available], cfg.resolution, cfg.roi_x, cfg.roi_y)
-            work = points[available][inside]
-            timing["pixelize"] += time.perf_counter() - t
-            if debug["grid"] is None:
-                debug["grid"] = grid
-            t = time.perf_counter()
-            lines = find_face_lines_local(
-                work, cfg, self.sensor.noise.range_sigma, scan.angle_increment,
-                self._cluster_link(), self._min_front_width(),
-                accept=lambda ln: any(self._opening_centres(ln, m) for m in self.models))
-            timing["hough"] += time.perf_counter() - t
-            debug["lines"] += lines
-            new = self._match(grid, lines, timing, debug)
-            new = [c for c in new if not any(self._same(c.X_LP_init, k.X_LP_init, k.pallet ==
-                                                          c.pallet) for k in candidates)]
-            if not new:
-                break
-            # best template first; a candidate on the footprint of a pallet already accepted
-            # is the same pallet: its fit is skipped (the paper cancels the found pallet's data)
-            new.sort(key=lambda c: -c.template_score)
-            progress = False
-            fitted = 0
-            for c in new:
-                # the same pallet as one already accepted: not fitted again (a different
-                # hypothesis on its footprint is fitted: it may be a rival, see _demote_rivals)
-                dup = next((k for k in claimed if k.status == ACCEPTED
-                            and self._same(c.X_LP_init, k.X_LP, c.pallet == k.pallet)), None)
-                if dup is not None:
-                    c.reason = (f"the accepted {dup.pallet} at ({dup.X_LP.x:.3f}, "
-                                f"{dup.X_LP.y:.3f}); not fitted again")
-                    continue
-                if fitted >= cfg.max_fits:
-                    c.reason = (f"template score {c.template_score:.2f} not among the best "
-                                f"{cfg.max_fits} of this pass; not fitted")
-                    continue
-                self._evaluate(c, ranges, angles, tree, timing)
-                fitted += c.fit is not None
-                if c.status == REJECTED:
-                    continue
-                # the same pallet by the same face fitted from another template (yaws of the
-                # templates more than duplicate_angle_deg apart, fits converged together)
-                twin = next((k for k in claimed if k.pallet == c.pallet
-                             and self._same(c.X_LP, k.X_LP, True)), None)
-                if twin is not None:
-                    c.status, c.reason = REJECTED, (
-                        f"duplicate of the {twin.status} {twin.pallet} at ({twin.X_LP.x:.3f}, "
-                        f"{twin.X_LP.y:.3f}) fitted from another template")
-                    continue
-                if c.status == BLOCKED:
-                    claimed.append(c)
-                    blocked.append(Detection(c.pallet, c.X_LP, float(c.pcp), c.covariance,
-                                             BLOCKED, c.reason))
-                    progress = True
-                    continue
-                dup = next((k for k in claimed if self._overlap(c, k)
-                            and not self._same_body(c, k)), None)
-                if dup is not None and self._alternatives(c, dup):
-                    # two different poses explain the scan about equally well (two pallets side
-                    # by side whose gap is as wide as a fork opening look like one pallet
-                    # shifted by a block): neither is safe to accept from the laser alone
-                    why = (f"an overlapping {{}} at ({{:.3f}}, {{:.3f}}) explains the scan as well "
-                           f"(PCP {100 * c.pcp:.0f}% and {100 * dup.pcp:.0f}%)")
-                    for k, other in ((c, dup), (dup, c)):
-                        if k.status == ACCEPTED:
-                            k.status = AMBIGUOUS
-                            k.reason = why.format(other.pallet, other.X_LP.x, other.X_LP.y)
-                    detections[:] = [d for d in detections if d.X_LP is not dup.X_LP]
-                    if dup.camera is None:
-                        self._consensus(dup, image, camera)
-                    if dup.status == ACCEPTED:
-                        detections.append(Detection(dup.pallet, dup.X_LP, float(dup.pcp),
-                                                    dup.covariance, ACCEPTED, dup.reason))
-                elif dup is not None and (dup.pcp or 0.0) >= (c.pcp or 0.0):
-                    c.status = REJECTED
-                    rel = "duplicate of" if self._same(c.X_LP, dup.X_LP, True) else "overlaps"
-                    c.reason = (f"{rel} the {dup.status} {dup.pallet} at "
-                                f"({dup.X_LP.x:.3f}, {dup.X_LP.y:.3f}) with higher PCP")
-                    continue
-                elif dup is not None:  # this one explains the scan better: it replaces dup
-                    dup.status, dup.reason = REJECTED, (
-                        f"duplicate of the {c.pallet} at ({c.X_LP.x:.3f}, {c.X_LP.y:.3f}) "
-                        "with higher PCP")
-                    claimed.remove(dup)
-                    detections[:] = [d for d in detections if d.X_LP is not dup.X_LP]
-                if c.status == AMBIGUOUS:
-                    self._consensus(c, image, camera)
-                    if c.status == REJECTED:  # the camera said no: it claims nothing
-                        continue
-                if c.status == ACCEPTED and any(
-                        d.X_LP is not c.X_LP and not self._same_body_pose(c, d.pallet, d.X_LP)
-                        and convex_polygons_intersect(
-                            footprint(self._model(d.pallet), d.X_LP),
-                            footprint(self._model(c.pallet), c.X_LP)) for d in detections):
-                    c.status, c.reason = REJECTED, (
-                        "overlaps another accepted pallet: contradictory hypotheses")
-                    continue
-                claimed.append(c)
-                progress = True
-                if c.status == ACCEPTED:
-                    detections.append(Detection(c.pallet, c.X_LP, float(c.pcp), c.covariance,
-                                                ACCEPTED, c.reason))
-            candidates += new
-            self._demote_rivals(candidates, detections, image, camera)
-            for c in claimed:
-                available &= ~self._points_of(c, points)
-            if not progress or len(detections) >= cfg.max_pallets:
-                break
-        detections.sort(key=self.select)
-        timing["total"] = time.perf_counter() - t_start
-        return FindResult(detections, candidates, {k: 1e3 * v for k, v in timing.items()},
-                          counts, debug, blocked)
+        return ScanContext(
+            angles=scan.angles(), ranges=ranges, points=points,
+            mixed=mixed_pixel_candidates(scan.ranges, beam_idx, self.coupling_distance),
+            tree=tree, beam_spacing=scan.angle_increment, image=image, camera=camera,
+            timing={k: 0.0 for k in ("pixelize", "hough", "template", "fit", "pcp", "total")},
+            debug={"lines": [], "grid": None, "matches": []})
+
+    def _search_pass(self, ctx: ScanContext, available: np.ndarray) -> bool:
+        """One pass over the points not yet claimed: lines, templates, fits, judgements.
+        Returns whether a pallet (accepted, ambiguous or blocked) was claimed."""
+        cfg = self.config
+        t = time.perf_counter()
+        grid, inside = pixelize(ctx.points[available], cfg.resolution, cfg.roi_x, cfg.roi_y)
+        work = ctx.points[available][inside]
+        ctx.timing["pixelize"] += time.perf_counter() - t
+        if ctx.debug["grid"] is None:
+            ctx.debug["grid"] = grid
+        t = time.perf_counter()
+        lines = find_face_lines_local(
+            work, cfg, self.sensor.noise.range_sigma, ctx.beam_spacing, self._cluster_link(),
+            self._min_front_width(),
+            accept=lambda ln: any(self._opening_centres(ln, m, ctx.beam_spacing)
+                                  for m in self.models))
+        ctx.timing["hough"] += time.perf_counter() - t
+        ctx.debug["lines"] += lines
+        new = [c for c in self._match(grid, lines, ctx) if not any(
+            self._same(c.X_LP_init, k.X_LP_init, k.pallet == c.pallet) for k in ctx.candidates)]
+        if not new:
+            return False
+        # best template first; a candidate on the footprint of a pallet already accepted
+        # is the same pallet: its fit is skipped (the paper cancels the found pallet's data)
+        new.sort(key=lambda c: -c.template_score)
+        progress, fitted = False, 0
+        for c in new:
+            # the same pallet as one already accepted: not fitted again (a different
+            # hypothesis on its footprint is fitted: it may be a rival, see _demote_rivals)
+            dup = next((k for k in ctx.claimed if k.status == ACCEPTED
+                        and self._same(c.X_LP_init, k.X_LP, c.pallet == k.pallet)), None)
+            if dup is not None:
+                c.reason = (f"the accepted {dup.pallet} at ({dup.X_LP.x:.3f}, "
+                            f"{dup.X_LP.y:.3f}); not fitted again")
+                continue
+            if fitted >= cfg.max_fits:
+                c.reason = (f"template score {c.template_score:.2f} not among the best "
+                            f"{cfg.max_fits} of this pass; not fitted")
+                continue
+            self._evaluate(c, ctx)
+            fitted += c.fit is not None
+            if c.status != REJECTED:
+                progress |= self._judge(c, ctx)
+        ctx.candidates += new
+        self._demote_rivals(ctx)
+        return progress
+
+    def _judge(self, c: Candidate, ctx: ScanContext) -> bool:
+        """A fitted candidate that passed the laser gates against the pallets already claimed:
+        a duplicate, a rival, the camera's decision, a contradiction. Returns whether it
+        claims its points."""
+        # the same pallet by the same face fitted from another template (yaws of the
+        # templates more than duplicate_angle_deg apart, fits converged together)
+        twin = next((k for k in ctx.claimed if k.pallet == c.pallet
+                     and self._same(c.X_LP, k.X_LP, True)), None)
+        if twin is not None:
+            c.status, c.reason = REJECTED, (
+                f"duplicate of the {twin.status} {twin.pallet} at ({twin.X_LP.x:.3f}, "
+                f"{twin.X_LP.y:.3f}) fitted from another template")
+            return False
+        if c.status == BLOCKED:
+            ctx.claimed.append(c)
+            ctx.blocked.append(_detection(c))
+            return True
+        dup = next((k for k in ctx.claimed if self._overlap(c, k)
+                    and not self._same_body(c, k)), None)
+        if dup is not None and self._alternatives(c, dup):
+            self._both_ambiguous(c, dup, ctx)
+        elif dup is not None and (dup.pcp or 0.0) >= (c.pcp or 0.0):
+            rel = "duplicate of" if self._same(c.X_LP, dup.X_LP, True) else "overlaps"
+            c.status, c.reason = REJECTED, (f"{rel} the {dup.status} {dup.pallet} at "
+                                            f"({dup.X_LP.x:.3f}, {dup.X_LP.y:.3f}) with higher "
+                                            "PCP")
+            return False
+        elif dup is not None:  # this one explains the scan better: it replaces dup
+            dup.status, dup.reason = REJECTED, (
+                f"duplicate of the {c.pallet} at ({c.X_LP.x:.3f}, {c.X_LP.y:.3f}) "
+                "with higher PCP")
+            ctx.claimed.remove(dup)
+            ctx.drop_detection(dup)
+        if c.status == AMBIGUOUS:
+            self._consensus(c, ctx)
+            if c.status == REJECTED:  # the camera said no: it claims nothing
+                return False
+        if c.status == ACCEPTED and any(
+                d.X_LP is not c.X_LP and not self._same_body_pose(c, d.pallet, d.X_LP)
+                and convex_polygons_intersect(footprint(self._model(d.pallet), d.X_LP),
+                                              footprint(self._model(c.pallet), c.X_LP))
+                for d in ctx.detections):
+            c.status, c.reason = REJECTED, (
+                "overlaps another accepted pallet: contradictory hypotheses")
+            return False
+        ctx.claimed.append(c)
+        if c.status == ACCEPTED:
+            ctx.detections.append(_detection(c))
+        return True
+
+    def _both_ambiguous(self, c: Candidate, dup: Candidate, ctx: ScanContext) -> None:
+        """Two different poses explain the scan about equally well (two pallets side by side
+        whose gap is as wide as a fork opening look like one pallet shifted by a block):
+        neither is safe to accept from the laser alone; the camera may decide."""
+        why = (f"an overlapping {{}} at ({{:.3f}}, {{:.3f}}) explains the scan as well "
+               f"(PCP {100 * c.pcp:.0f}% and {100 * dup.pcp:.0f}%)")
+        for k, other in ((c, dup), (dup, c)):
+            if k.status == ACCEPTED:
+                k.status = AMBIGUOUS
+                k.reason = why.format(other.pallet, other.X_LP.x, other.X_LP.y)
+        ctx.drop_detection(dup)
+        if dup.camera is None:
+            self._consensus(dup, ctx)
+        if dup.status == ACCEPTED:
+            ctx.detections.append(_detection(dup))
 
     def _cluster_link(self) -> float:
         """Points closer than this (m) are one cluster for the local Hough lines: a fork
@@ -376,32 +414,34 @@ class PalletFinder:
                    (self.spaces[n].model(()).front_sections(z) for n in self.spaces))
 
     # ----------------------------------------------------------------------------------------
-    def _match(self, grid: PixelGrid, lines: list[FaceLine], timing, debug) -> list[Candidate]:
+    def _match(self, grid: PixelGrid, lines: list[FaceLine], ctx: ScanContext
+               ) -> list[Candidate]:
         t = time.perf_counter()
         out: list[Candidate] = []
         for line in lines:
             for m in self.models:
-                centres = self._opening_centres(line, m)
+                centres = self._opening_centres(line, m, ctx.beam_spacing)
                 if not centres:
                     continue
                 tpl = self.template(m, line.normal_angle)
                 for match in match_on_line(grid, line, tpl, self.config.template_min_score,
                                            self.config.max_candidates_per_line, 0.5 * m.width,
-                                           self._beam_spacing, centres):
+                                           ctx.beam_spacing, centres):
                     c = Candidate(m.name, match.X_LP, match.score, line.normal_angle)
                     if not any(self._same(c.X_LP_init, k.X_LP_init, k.pallet == c.pallet)
                                for k in out):
                         out.append(c)
-                    debug["matches"].append((m.name, match, tpl))
-        timing["template"] += time.perf_counter() - t
+                    ctx.debug["matches"].append((m.name, match, tpl))
+        ctx.timing["template"] += time.perf_counter() - t
         return out
 
-    def _opening_centres(self, line: FaceLine, m: PalletModel) -> list[float]:
+    def _opening_centres(self, line: FaceLine, m: PalletModel, beam_spacing: float
+                         ) -> list[float]:
         """Positions along the line (m) of the gaps between consecutive segments that could
         be a fork opening of model m: the template is matched only around them."""
         narrow, wide = self._pockets[m.name]
         lo = 0.6 * narrow
-        spacing = line.c * self._beam_spacing * 2 + 2 * self.config.line_tolerance
+        spacing = line.c * beam_spacing * 2 + 2 * self.config.line_tolerance
         hi = wide + spacing + 0.05
         segs = line.segments
         out = []
@@ -410,16 +450,15 @@ class PalletFinder:
                 out.append(0.5 * (a1 + b0))
         return out
 
-    def _demote_rivals(self, candidates: list[Candidate], detections: list[Detection], image,
-                       camera) -> None:
+    def _demote_rivals(self, ctx: ScanContext) -> None:
         """An accepted pallet that overlaps another fitted hypothesis of nearly the same PCP
         (whatever became of it: e.g. the real pallet, rejected as too uncertain, behind a
         candidate straddling two pallets) is not safe: it becomes ambiguous."""
         cfg = self.config
-        for c in candidates:
+        for c in ctx.candidates:
             if c.status != ACCEPTED:
                 continue
-            rival = next((k for k in candidates if k is not c and k.fit is not None
+            rival = next((k for k in ctx.candidates if k is not c and k.fit is not None
                           and (k.pcp or 0.0) >= cfg.pcp_accept - cfg.alternative_pcp_margin
                           and not self._same(k.X_LP, c.X_LP, True) and self._overlap(c, k)
                           and not self._same_body(c, k)), None)
@@ -428,11 +467,10 @@ class PalletFinder:
             c.status = AMBIGUOUS
             c.reason = (f"a rival {rival.pallet} at ({rival.X_LP.x:.3f}, {rival.X_LP.y:.3f}) "
                         f"with PCP {100 * (rival.pcp or 0):.0f}% overlaps it")
-            detections[:] = [d for d in detections if d.X_LP is not c.X_LP]
-            self._consensus(c, image, camera)
+            ctx.drop_detection(c)
+            self._consensus(c, ctx)
             if c.status == ACCEPTED:
-                detections.append(Detection(c.pallet, c.X_LP, float(c.pcp), c.covariance,
-                                            ACCEPTED, c.reason))
+                ctx.detections.append(_detection(c))
 
     def _body_pose(self, pallet: str, X_LP: Pose2) -> Pose2:
         """Pose X_LB of the pallet's body frame B (its centre, as in the data file)."""
@@ -471,10 +509,11 @@ class PalletFinder:
         return convex_polygons_intersect(footprint(self._model(c.pallet), c.X_LP),
                                     footprint(self._model(k.pallet), k.X_LP))
 
-    def _evaluate(self, c: Candidate, ranges, angles, tree, timing) -> None:
+    def _evaluate(self, c: Candidate, ctx: ScanContext) -> None:
         """Pre-check, fit (pose and, for a family, design) and gates of one candidate."""
         cfg = self.config
-        design = self._precheck(c, angles, tree, timing)
+        ranges, angles, tree, timing = ctx.ranges, ctx.angles, ctx.tree, ctx.timing
+        design = self._precheck(c, ctx)
         if design is None:
             return
         t = time.perf_counter()
@@ -494,14 +533,14 @@ class PalletFinder:
         pr = percentage_of_coupled_points(segs, fit.X_LP, angles, tree, self.coupling_distance,
                                           self.sensor.range_max)
         m = space.model(design)
-        free = ~self._mixed
+        free = ~ctx.mixed
         band = (cfg.laser_height - cfg.laser_height_tolerance,
                 cfg.laser_height + cfg.laser_height_tolerance,
                 np.sin(np.radians(cfg.laser_tilt_max_deg)))
-        conflict, on_boards = free_space_conflicts(segs, fit.X_LP, self._points, m, band,
+        conflict, on_boards = free_space_conflicts(segs, fit.X_LP, ctx.points, m, band,
                                                    self.coupling_distance)
         conflicts, n_boards = int((conflict & free).sum()), int((on_boards & free).sum())
-        in_corridor = int((corridor_points(fit.X_LP, self._points, m, cfg.corridor_length,
+        in_corridor = int((corridor_points(fit.X_LP, ctx.points, m, cfg.corridor_length,
                                            2 * self.coupling_distance) & free).sum())
         timing["pcp"] += time.perf_counter() - t
         pr = replace(pr, n_conflicts=conflicts)
@@ -517,7 +556,7 @@ class PalletFinder:
                 f"{cfg.corridor_length:.1f} m in front of the entry face): not dockable; "
                 f"was: {c.reason}")
 
-    def _precheck(self, c: Candidate, angles, tree, timing) -> Design | None:
+    def _precheck(self, c: Candidate, ctx: ScanContext) -> Design | None:
         """PCP at the template pose (twice the coupling distance, every simulated point) of
         the best of the first-look designs; None (and c rejected) if it is too low."""
         cfg = self.config
@@ -525,12 +564,13 @@ class PalletFinder:
         t = time.perf_counter()
         best, pre = (), None
         for d in space.first_looks():
-            r = percentage_of_coupled_points(space.segments(d), c.X_LP_init, angles, tree,
+            r = percentage_of_coupled_points(space.segments(d), c.X_LP_init, ctx.angles,
+                                             ctx.tree,
                                              2 * self.coupling_distance, self.sensor.range_max,
                                              stable_only=False)
             if pre is None or r.pcp > pre.pcp + 1e-9:
                 best, pre = d, r
-        timing["pcp"] += time.perf_counter() - t
+        ctx.timing["pcp"] += time.perf_counter() - t
         if pre.n_simulated < cfg.min_simulated_points:
             c.pcp, c.n_simulated = pre.pcp, pre.n_simulated
             c.status, c.reason = REJECTED, (f"only {pre.n_simulated} beams would hit the "
@@ -637,27 +677,27 @@ class PalletFinder:
     def _model(self, name: str) -> PalletModel:
         return next(m for m in self.models if m.name == name)
 
-    def _consensus(self, c: Candidate, image, camera) -> None:
+    def _consensus(self, c: Candidate, ctx: ScanContext) -> None:
         """Ambiguous candidates: the camera decides (rlpf.camera_consensus, Algorithm 1 lines
         24-29). Neither image nor camera: no consensus possible, the candidate stays ambiguous
         (not a detection). Otherwise it is ACCEPTED only if the image confirms it, and
         REJECTED with the reason in every other case (missing, bad or black/saturated image,
         no calibration, pallet outside the image, edges that do not match, gate)."""
-        if image is None and camera is None:
+        if ctx.image is None and ctx.camera is None:
             c.reason += "; no camera image given, not accepted"
             return
-        if camera is None:
+        if ctx.camera is None:
             res = camera_consensus.ConsensusResult(camera_consensus.REJECT,
                                                    "no camera calibration for the image")
         else:
             try:
-                cfg = getattr(self, "consensus_config", None)
-                if self._prepared is None:
-                    self._prepared = camera_consensus.prepare_image(image, camera,
-                                                                    self._points, cfg)
+                cfg = self.config.consensus
+                if ctx.prepared is None:  # the image's checks and projected points, once
+                    ctx.prepared = camera_consensus.prepare_image(ctx.image, ctx.camera,
+                                                                  ctx.points, cfg)
                 res = camera_consensus.consensus(
-                    self._prepared, self._prepared.camera, self._model(c.pallet), c.X_LP,
-                    self.config.laser_height, self._points, cfg)
+                    ctx.prepared, ctx.prepared.camera, self._model(c.pallet), c.X_LP,
+                    self.config.laser_height, ctx.points, cfg)
             except Exception as e:  # noqa: BLE001 -- safety: any failure rejects
                 res = camera_consensus.ConsensusResult(
                     camera_consensus.REJECT, f"camera consensus failed: {type(e).__name__}: {e}")

@@ -115,7 +115,7 @@ def draw_consensus(image: np.ndarray, camera, res: FindResult, finder: PalletFin
     for k, c in enumerate(asked):
         r = cc.consensus(image, cam, finder._model(c.pallet), c.X_LP,
                          finder.config.laser_height, None,
-                         getattr(finder, "consensus_config", None), keep_images=True)
+                         finder.config.consensus, keep_images=True)
         if r.roi is None:
             a = fig.add_subplot(gs[1 + k, :])
             a.text(0.5, 0.5, f"{c.pallet}: {r.reason}", ha="center", va="center")

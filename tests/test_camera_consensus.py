@@ -60,9 +60,9 @@ def ambiguous(pose: Pose2) -> Candidate:
 def judge(scan: LaserScan, image, camera=CAM, pose: Pose2 = X_LP) -> Candidate:
     """An ambiguous candidate at ``pose`` through PalletFinder._consensus (Algorithm 1)."""
     finder = PalletFinder(["epal-800"], "s300")
-    finder.find(scan)  # sets the scan points the consensus projects
+    ctx = finder._context(scan, image, camera)  # the scan points the consensus projects
     c = ambiguous(pose)
-    finder._consensus(c, image, camera)
+    finder._consensus(c, ctx)
     return c
 
 

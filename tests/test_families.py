@@ -250,7 +250,7 @@ def test_two_templates_converging_to_one_pose_give_one_detection(monkeypatch):
     sc = Scene("t", [PalletInstance("epal-800", X)], [box("wall", 6.0, 0, 0, 0.2, 12, 2)])
     scan = _scan(sc, spec, 4)
 
-    def two(grid, lines, timing, debug):
+    def two(grid, lines, ctx):
         return [Candidate("epal-800", Pose2(X.x, X.y, X.yaw + np.radians(d)), 0.9 - 0.01 * i,
                           X.yaw) for i, d in enumerate((-6.0, 6.0))]
 

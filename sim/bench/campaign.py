@@ -110,7 +110,7 @@ class Runner:
                     continue
                 cr = consensus(img, self.camera, self.finder._model(c.pallet), c.X_LP,
                                self.finder.config.laser_height, pts,
-                               getattr(self.finder, "consensus_config", None))
+                               self.finder.config.consensus)
                 t.stress.append({"kind": self._kind(c.X_LP, faces), "seed": scene.seed,
                                  "lighting": scene.lighting,
                                  "cls": t.cls, "laser": c.status, **cr.to_dict()})
