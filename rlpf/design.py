@@ -289,8 +289,10 @@ def _corner_design_jacobian(space: DesignSpace, cur: dict, keys: list[str], X_LP
 
 def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
                                ranges: np.ndarray, angles: np.ndarray, range_sigma: float,
-                               scale: float, info_pose: np.ndarray) -> np.ndarray:
-    """Covariance (3x3) of the pose with the design parameters marginalized out.
+                               scale: float, info_pose: np.ndarray
+                               ) -> tuple[np.ndarray, dict[str, float]]:
+    """Covariance (3x3) of the pose with the design parameters marginalized out, and the
+    variance (m^2) of each searched design parameter (empty when there is none).
 
     The joint information on (pose, searched design parameters): the beams on block faces
     (range Jacobian; in the design by central differences of ``FD_STEP``), the silhouette
@@ -301,12 +303,12 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
     blocks' widths) is reported as uncertain. ``info_pose`` (the fit's pose information) is
     used where there is no design to marginalize (a drawing, or too few beams)."""
     if space.family is None or not design:
-        return np.linalg.inv(info_pose)
+        return np.linalg.inv(info_pose), {}
     a, r = _beams(space, design, X_LP, ranges, angles)
     cur = dict(design)
     jac = _joint_jacobian(space, cur, X_LP, a, r, scale)
     if jac is None:
-        return np.linalg.inv(info_pose)
+        return np.linalg.inv(info_pose), {}
     _, J_p, J_d, keys = jac
     w = 1.0 / max(range_sigma, 1e-4) ** 2
     H = np.hstack([J_p, J_d]).T @ np.hstack([J_p, J_d]) * w
@@ -318,4 +320,36 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
         G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp)])
         H += G.T @ G * w_b
     A, B, D = H[:3, :3], H[:3, 3:], H[3:, 3:]
-    return np.linalg.inv(A - B @ np.linalg.solve(D, B.T))
+    cov = np.linalg.inv(H + 1e-12 * np.eye(len(H)))
+    var = {k: float(cov[3 + j, 3 + j]) for j, k in enumerate(keys)}
+    return np.linalg.inv(A - B @ np.linalg.solve(D, B.T)), var
+
+
+@dataclass
+class DesignTrack:
+    """One pallet's geometry over scans: the information-weighted mean of its design
+    estimates (the blocks do not change while the pose does). Feed it each accepted
+    detection's design and variances (``Candidate.design``, ``Candidate.design_var``), and
+    pass ``geometry()`` to the next ``PalletFinder.find`` for that pallet: its design search
+    starts there, and once ``settled`` the finder keeps it instead of searching again."""
+
+    mean: dict[str, float] = field(default_factory=dict)
+    info: dict[str, float] = field(default_factory=dict)  # 1 / variance (m^-2)
+    n: int = 0
+    settle_after: int = 3  # estimates before the geometry is kept fixed
+
+    def update(self, design: Design, var: dict[str, float]) -> None:
+        for k, v in design:
+            w = 1.0 / max(var.get(k, np.inf), 1e-10)
+            if not np.isfinite(w) or w <= 0:
+                continue
+            m, i = self.mean.get(k, v), self.info.get(k, 0.0)
+            self.mean[k], self.info[k] = (m * i + v * w) / (i + w), i + w
+        self.n += 1
+
+    @property
+    def settled(self) -> bool:
+        return self.n >= self.settle_after
+
+    def geometry(self) -> Design:
+        return _key(self.mean) if self.mean else ()

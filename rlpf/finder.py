@@ -24,7 +24,7 @@ from models.polygons import convex_polygons_intersect
 from models.scanner import ScannerSpec, load_scanner
 from rlpf import camera_consensus
 from rlpf.config import ConfigError, FinderConfig
-from rlpf.design import Design, DesignSpace, design_marginal_covariance, polish
+from rlpf.design import Design, DesignSpace, DesignTrack, design_marginal_covariance, polish
 from rlpf.fit import FitResult, refine, robust_cost
 from rlpf.geometry import point_segment_distance, sector, segments_in_L
 from rlpf.laserscan import LaserScan
@@ -76,6 +76,7 @@ class Candidate:
     status: str = REJECTED
     reason: str = ""
     design: Design = ()  # the design parameters estimated within the pallet's family
+    design_var: dict = field(default_factory=dict, repr=False)  # their variances (m^2)
     segments: np.ndarray | None = field(default=None, repr=False)  # its block outlines in P
     fit: FitResult | None = field(default=None, repr=False)
     pcp_result: PcpResult | None = field(default=None, repr=False)
@@ -158,6 +159,7 @@ class ScanContext:
     timing: dict[str, float]  # s per stage
     debug: dict
     prepared: object = None  # camera_consensus.PreparedImage, once an image is judged
+    geometry: dict = field(default_factory=dict)  # pallet type -> DesignTrack (see find)
     candidates: list[Candidate] = field(default_factory=list)
     detections: list[Detection] = field(default_factory=list)
     blocked: list[Detection] = field(default_factory=list)
@@ -258,12 +260,16 @@ class PalletFinder:
         return self._templates[key]
 
     # ----------------------------------------------------------------------------------------
-    def find(self, scan: LaserScan, image: np.ndarray | None = None, camera=None) -> FindResult:
+    def find(self, scan: LaserScan, image: np.ndarray | None = None, camera=None,
+             geometry: dict[str, DesignTrack] | None = None) -> FindResult:
         """Run RLPF on one scan. ``image``/``camera`` feed the camera consensus of ambiguous
-        candidates (when a consensus is available; otherwise they stay ambiguous)."""
+        candidates (when a consensus is available; otherwise they stay ambiguous).
+        ``geometry``: per pallet type (family face name), the DesignTrack of the pallet being
+        tracked: its design is tried first, and kept without a search once settled."""
         cfg = self.config
         t_start = time.perf_counter()
         ctx = self._context(scan, image, camera)
+        ctx.geometry = dict(geometry or {})
         available = np.ones(len(ctx.points), dtype=bool)
         for _ in range(cfg.max_pallets):
             progress = self._search_pass(ctx, available)
@@ -517,16 +523,19 @@ class PalletFinder:
         if design is None:
             return
         t = time.perf_counter()
-        fit, design = self._fit(c, design, ranges, angles)
+        track = ctx.geometry.get(c.pallet)
+        if track is not None and track.settled:  # one geometry per tracked pallet
+            fit, design = self._fit_pose(c, track.geometry(), ranges, angles), track.geometry()
+        else:
+            fit, design = self._fit(c, design, ranges, angles)
         timing["fit"] += time.perf_counter() - t
         space = self.spaces[c.pallet]
         segs = space.segments(design)
         cov = fit.covariance
         if space.family is not None and np.all(np.isfinite(cov)):
-            cov = design_marginal_covariance(space, design, fit.X_LP, ranges, angles,
-                                             self.sensor.noise.range_sigma,
-                                             max(3 * self.sensor.noise.range_sigma, 0.015),
-                                             np.linalg.inv(cov))
+            cov, c.design_var = design_marginal_covariance(
+                space, design, fit.X_LP, ranges, angles, self.sensor.noise.range_sigma,
+                max(3 * self.sensor.noise.range_sigma, 0.015), np.linalg.inv(cov))
             fit = replace(fit, covariance=cov)
         c.fit, c.X_LP, c.covariance, c.design, c.segments = (fit, fit.X_LP, cov, design, segs)
         t = time.perf_counter()
@@ -563,7 +572,9 @@ class PalletFinder:
         space = self.spaces[c.pallet]
         t = time.perf_counter()
         best, pre = (), None
-        for d in space.first_looks():
+        track = ctx.geometry.get(c.pallet)
+        looks = ([track.geometry()] if track is not None and track.mean else [])
+        for d in looks + space.first_looks():
             r = percentage_of_coupled_points(space.segments(d), c.X_LP_init, ctx.angles,
                                              ctx.tree,
                                              2 * self.coupling_distance, self.sensor.range_max,
@@ -584,6 +595,13 @@ class PalletFinder:
             return None
         return best
 
+    def _fit_pose(self, c: Candidate, design: Design, ranges, angles) -> FitResult:
+        """The pose alone, with the design given."""
+        sigma = self.sensor.noise.range_sigma
+        return refine(self.spaces[c.pallet].segments(design), ranges, angles, c.X_LP_init, sigma,
+                      coarse_scales=self.config.fit_coarse_scales,
+                      final_scale=max(3 * sigma, 0.015), max_evals=self.config.fit_max_evals)
+
     def _fit(self, c: Candidate, design: Design, ranges, angles) -> tuple[FitResult, Design]:
         """Direct-search fit of the pose; for a family, the design estimated with it
         (``_fit_design``), restarted from the yaws ``cfg.yaw_restarts_deg`` away (a face seen
@@ -594,9 +612,7 @@ class PalletFinder:
         space = self.spaces[c.pallet]
         sigma = self.sensor.noise.range_sigma
         scale = max(3 * sigma, 0.015)
-        fit = refine(space.segments(design), ranges, angles, c.X_LP_init, sigma,
-                     coarse_scales=cfg.fit_coarse_scales, final_scale=scale,
-                     max_evals=cfg.fit_max_evals)
+        fit = self._fit_pose(c, design, ranges, angles)
         if space.family is None:
             return fit, design
         idx = sector(space.segments(space.template_model_design()), fit.X_LP, angles,

@@ -17,7 +17,7 @@ from models.pallet_family import (
 )
 from models.scanner import load_scanner
 from rlpf.config import FinderConfig
-from rlpf.finder import BLOCKED, Candidate, PalletFinder
+from rlpf.finder import ACCEPTED, BLOCKED, Candidate, PalletFinder
 from rlpf.geometry import model_segments_P
 from rlpf.laserscan import LaserScan
 from rlpf.orientations import find_face_lines_local
@@ -295,3 +295,33 @@ def test_family_segments_match_the_drawings_segments():
     a = space.segments(d).reshape(-1, 4)
     b = model_segments_P(load_pallet("epal-800"), 0.06).reshape(-1, 4)
     assert np.allclose(_sorted_rows(a), _sorted_rows(b), atol=1e-9)
+
+
+def test_one_geometry_per_tracked_pallet_across_scans():
+    """A DesignTrack fuses the design estimates of one pallet over scans; once settled, the
+    finder keeps that geometry for the pallet (no new search) and still finds it."""
+    from rlpf.design import DesignTrack
+
+    spec = load_scanner("nanoscan3")
+    finder = PalletFinder(list(FAMILY_FINDER), spec)
+    pal = as_built_pallet(np.random.default_rng(5), "block-1200x800-800", Pose2(0, 0, 0),
+                          worn=False)
+    truth = pal.built["params"]
+    track = DesignTrack()
+    singles = []
+    for k in range(5):
+        X = Pose2(3.2 - 0.3 * k, 0.2 - 0.1 * k, np.radians(10 - 4 * k))
+        sc = Scene("t", [PalletInstance(pal.model_name, X, pal.built)],
+                   [box("wall", 6.0, 0, 0, 0.2, 12, 2)])
+        res = finder.find(_scan(sc, spec, k), geometry={FAMILY_FINDER[0]: track})
+        c = next(c for c in res.candidates if c.X_LP is not None and c.fit is not None
+                 and np.hypot(c.X_LP.x - X.x, c.X_LP.y - X.y) < 0.05)
+        assert c.status == ACCEPTED
+        if track.settled:
+            assert c.design == track.geometry()  # kept, not searched again
+        else:
+            singles.append(abs(dict(c.design)["column_width_outer"]
+                               - truth["column_width_outer"]))
+            track.update(c.design, c.design_var)
+    fused = abs(track.mean["column_width_outer"] - truth["column_width_outer"])
+    assert track.settled and fused <= max(singles) + 1e-9
