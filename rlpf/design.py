@@ -17,7 +17,7 @@ import numpy as np
 from models.frames import Pose2
 from models.pallet import PalletModel, rectangles_to_segments
 from models.pallet_family import BANK_STEPS, SEARCHED, FamilyFace
-from rlpf.fit import robust_cost
+from rlpf.fit import robust_cost, robust_costs
 from rlpf.geometry import (
     model_segments_P,
     predicted_ranges,
@@ -118,13 +118,9 @@ class DesignSpace:
         for _ in range(SEARCH_SWEEPS):
             changed = False
             for k in SEARCHED:
-                for v in values[k]:
-                    if v == cur[k]:
-                        continue
-                    trial = {**cur, k: v}
-                    cost = robust_cost(x, self.segments(_key(trial)), a, r, scale)
-                    if cost < best - 1e-9:
-                        best, cur, changed = cost, trial, True
+                trials = [{**cur, k: v} for v in values[k] if v != cur[k]]
+                cur, best, better = self._best_of(trials, cur, best, x, a, r, scale)
+                changed |= better
             if not changed:
                 break
         # compass search below the bank's step: the bank's value may be half a step off
@@ -132,16 +128,24 @@ class DesignSpace:
         for frac in COMPASS_FRACTIONS:
             for k in SEARCHED:
                 step = frac * (rg[k].hi - rg[k].lo) / (BANK_STEPS - 1)
-                for v in (cur[k] - step, cur[k] + step):
-                    v = round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
-                    if v == cur[k]:
-                        continue
-                    trial = {**cur, k: v}
-                    cost = robust_cost(x, self.segments(_key(trial)), a, r, scale)
-                    if cost < best - 1e-9:
-                        best, cur = cost, trial
-                        break
+                vs = {round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
+                      for v in (cur[k] - step, cur[k] + step)} - {cur[k]}
+                trials = [{**cur, k: v} for v in sorted(vs)]
+                cur, best, _ = self._best_of(trials, cur, best, x, a, r, scale)
         return _key(cur), best
+
+    def _best_of(self, trials: list[dict], cur: dict, best: float, x, a, r, scale
+                 ) -> tuple[dict, float, bool]:
+        """The trial design of lowest cost if it beats ``best`` (the first of equals), in one
+        batched cast; else the current one."""
+        if not trials:
+            return cur, best, False
+        segs = np.stack([self.segments(_key(t)) for t in trials])
+        costs = robust_costs(x, segs, a, r, scale)
+        j = int(np.argmin(costs))
+        if costs[j] < best - 1e-9:
+            return trials[j], float(costs[j]), True
+        return cur, best, False
 
     def template_model_design(self) -> Design:
         return () if self.family is None else _key({

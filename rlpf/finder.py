@@ -17,9 +17,10 @@ from enum import StrEnum
 import numpy as np
 from scipy.spatial import cKDTree
 
+from models.errors import UnknownModelError
 from models.frames import Pose2, wrap_angle
 from models.pallet import PalletModel, load_pallet
-from models.pallet_family import find_family_face
+from models.pallet_family import FamilyFace, family_face_names, find_family_face
 from models.polygons import convex_polygons_intersect
 from models.scanner import ScannerSpec, load_scanner
 from rlpf import camera_consensus
@@ -192,6 +193,18 @@ def mixed_pixel_candidates(ranges: np.ndarray, beam_idx: np.ndarray, gap: float)
     return (me > lo + gap) & (me < hi - gap)
 
 
+def _load_pallet_or_family(name: str) -> PalletModel | FamilyFace:
+    """A family face ('block-1200x800-800') or a drawing ('epal-800', a YAML path)."""
+    fam = find_family_face(name)
+    if fam is not None:
+        return fam
+    try:
+        return load_pallet(name)
+    except UnknownModelError as e:
+        raise UnknownModelError(f"{e}; pallet families: {', '.join(family_face_names())}"
+                                ) from None
+
+
 def footprint(model: PalletModel, X_LP: Pose2) -> np.ndarray:
     """Plan outline (4, 2) of a pallet at X_LP, in L (m)."""
     h = model.width / 2
@@ -218,7 +231,7 @@ class PalletFinder:
         self.spaces = {}
         for p in pallets:
             if isinstance(p, str):
-                p = find_family_face(p) or load_pallet(p)
+                p = _load_pallet_or_family(p)
             space = DesignSpace.of(p, z)
             self.spaces[space.name] = space
         self.models = [s.nominal for s in self.spaces.values()]
@@ -516,31 +529,46 @@ class PalletFinder:
                                     footprint(self._model(k.pallet), k.X_LP))
 
     def _evaluate(self, c: Candidate, ctx: ScanContext) -> None:
-        """Pre-check, fit (pose and, for a family, design) and gates of one candidate."""
-        cfg = self.config
-        ranges, angles, tree, timing = ctx.ranges, ctx.angles, ctx.tree, ctx.timing
+        """Pre-check, fit (pose and, for a family, design) and gates of one candidate. A
+        family candidate that passes is fitted again from the yaws ``cfg.yaw_restarts_deg``
+        away (``_fit``), and judged again if that fits the scan better."""
         design = self._precheck(c, ctx)
         if design is None:
             return
         t = time.perf_counter()
         track = ctx.geometry.get(c.pallet)
-        if track is not None and track.settled:  # one geometry per tracked pallet
-            fit, design = self._fit_pose(c, track.geometry(), ranges, angles), track.geometry()
+        settled = track is not None and track.settled
+        if settled:  # one geometry per tracked pallet
+            fit, design = self._fit_pose(c, track.geometry(), ctx), track.geometry()
         else:
-            fit, design = self._fit(c, design, ranges, angles)
-        timing["fit"] += time.perf_counter() - t
+            fit, design = self._fit(c, design, ctx, (0.0,))
+        ctx.timing["fit"] += time.perf_counter() - t
+        self._judge_fit(c, fit, design, ctx)
+        if (c.status != REJECTED and not settled and self.config.yaw_restarts_deg
+                and self.spaces[c.pallet].family is not None):
+            t = time.perf_counter()
+            alt = self._fit(c, design, ctx, self.config.yaw_restarts_deg, (fit, design))
+            ctx.timing["fit"] += time.perf_counter() - t
+            if alt is not None:
+                self._judge_fit(c, *alt, ctx)
+
+    def _judge_fit(self, c: Candidate, fit: FitResult, design: Design,
+                   ctx: ScanContext) -> None:
+        """Covariance (design marginalized), PCP, pocket conflicts, grazed boards, approach
+        corridor and the gates of a fitted candidate: its fields and status."""
+        cfg = self.config
         space = self.spaces[c.pallet]
         segs = space.segments(design)
         cov = fit.covariance
         if space.family is not None and np.all(np.isfinite(cov)):
             cov, c.design_var = design_marginal_covariance(
-                space, design, fit.X_LP, ranges, angles, self.sensor.noise.range_sigma,
+                space, design, fit.X_LP, ctx.ranges, ctx.angles, self.sensor.noise.range_sigma,
                 max(3 * self.sensor.noise.range_sigma, 0.015), np.linalg.inv(cov))
             fit = replace(fit, covariance=cov)
         c.fit, c.X_LP, c.covariance, c.design, c.segments = (fit, fit.X_LP, cov, design, segs)
         t = time.perf_counter()
-        pr = percentage_of_coupled_points(segs, fit.X_LP, angles, tree, self.coupling_distance,
-                                          self.sensor.range_max)
+        pr = percentage_of_coupled_points(segs, fit.X_LP, ctx.angles, ctx.tree,
+                                          self.coupling_distance, self.sensor.range_max)
         m = space.model(design)
         free = ~ctx.mixed
         band = (cfg.laser_height - cfg.laser_height_tolerance,
@@ -551,7 +579,7 @@ class PalletFinder:
         conflicts, n_boards = int((conflict & free).sum()), int((on_boards & free).sum())
         in_corridor = int((corridor_points(fit.X_LP, ctx.points, m, cfg.corridor_length,
                                            2 * self.coupling_distance) & free).sum())
-        timing["pcp"] += time.perf_counter() - t
+        ctx.timing["pcp"] += time.perf_counter() - t
         pr = replace(pr, n_conflicts=conflicts)
         c.pcp_result, c.pcp, c.n_simulated = pr, pr.pcp, pr.n_simulated
         c.status, c.reason = self._gate(c, fit, pr)
@@ -595,37 +623,42 @@ class PalletFinder:
             return None
         return best
 
-    def _fit_pose(self, c: Candidate, design: Design, ranges, angles) -> FitResult:
-        """The pose alone, with the design given."""
+    def _fit_pose(self, c: Candidate, design: Design, ctx: ScanContext) -> FitResult:
+        """The pose alone, with the design given, from the template pose."""
         sigma = self.sensor.noise.range_sigma
-        return refine(self.spaces[c.pallet].segments(design), ranges, angles, c.X_LP_init, sigma,
-                      coarse_scales=self.config.fit_coarse_scales,
+        return refine(self.spaces[c.pallet].segments(design), ctx.ranges, ctx.angles,
+                      c.X_LP_init, sigma, coarse_scales=self.config.fit_coarse_scales,
                       final_scale=max(3 * sigma, 0.015), max_evals=self.config.fit_max_evals)
 
-    def _fit(self, c: Candidate, design: Design, ranges, angles) -> tuple[FitResult, Design]:
+    def _fit(self, c: Candidate, design: Design, ctx: ScanContext, yaws_deg: tuple[float, ...],
+             incumbent: tuple[FitResult, Design] | None = None
+             ) -> tuple[FitResult, Design] | None:
         """Direct-search fit of the pose; for a family, the design estimated with it
-        (``_fit_design``), restarted from the yaws ``cfg.yaw_restarts_deg`` away (a face seen
+        (``_fit_design``) from each of the yaws ``yaws_deg`` away from the start (a face seen
         by few beams gives a yaw a degree or two off, from which the alternation of pose fit and
-        design search does not come back): the lowest beam-range cost over one fixed sector of
-        beams wins."""
-        cfg = self.config
+        design search does not come back). The start is the incumbent's pose, or the pose-only
+        fit from the template. The lowest beam-range cost over one fixed sector of beams wins;
+        None if that is the incumbent."""
         space = self.spaces[c.pallet]
-        sigma = self.sensor.noise.range_sigma
-        scale = max(3 * sigma, 0.015)
-        fit = self._fit_pose(c, design, ranges, angles)
+        scale = max(3 * self.sensor.noise.range_sigma, 0.015)
+        start = incumbent[0] if incumbent else self._fit_pose(c, design, ctx)
         if space.family is None:
-            return fit, design
-        idx = sector(space.segments(space.template_model_design()), fit.X_LP, angles,
-                     ~np.isnan(ranges), margin=np.radians(5.0))
-        a, r = angles[idx], np.where(np.isnan(ranges[idx]), np.inf, ranges[idx])
-        best = None
-        for dyaw in (0.0, *cfg.yaw_restarts_deg):
-            X0 = Pose2(fit.X_LP.x, fit.X_LP.y, fit.X_LP.yaw + np.radians(dyaw))
-            f, d = self._fit_design(space, design, X0, ranges, angles)
-            cost = robust_cost(f.X_LP.to_array(), space.segments(d), a, r, scale)
-            if best is None or cost < best[0] - 1e-9:
-                best = (cost, f, d)
-        return best[1], best[2]
+            return start, design
+        idx = sector(space.segments(space.template_model_design()), start.X_LP, ctx.angles,
+                     ~np.isnan(ctx.ranges), margin=np.radians(5.0))
+        a, r = ctx.angles[idx], np.where(np.isnan(ctx.ranges[idx]), np.inf, ctx.ranges[idx])
+
+        def cost(f: FitResult, d: Design) -> float:
+            return robust_cost(f.X_LP.to_array(), space.segments(d), a, r, scale)
+
+        best = (cost(*incumbent), None) if incumbent else None
+        for dyaw in yaws_deg:
+            X0 = Pose2(start.X_LP.x, start.X_LP.y, start.X_LP.yaw + np.radians(dyaw))
+            f, d = self._fit_design(space, design, X0, ctx.ranges, ctx.angles)
+            k = cost(f, d)
+            if best is None or k < best[0] - 1e-9:
+                best = (k, (f, d))
+        return best[1]
 
     def _fit_design(self, space: DesignSpace, design: Design, X0: Pose2, ranges,
                     angles) -> tuple[FitResult, Design]:

@@ -26,6 +26,7 @@ from models.frames import Pose2, wrap_angle
 from rlpf.geometry import (
     point_segment_distance,
     predicted_ranges,
+    predicted_ranges_batch,
     range_jacobian,
     sector,
     segments_in_L,
@@ -49,6 +50,15 @@ def robust_cost(x: np.ndarray, segments_P, angles, ranges, s: float) -> float:
     with np.errstate(invalid="ignore"):
         e = np.where(np.isfinite(rh), np.minimum(np.abs(ranges - rh), 10 * s), np.inf)
     return float(np.mean(1.0 - np.exp(-0.5 * (e / s) ** 2)))
+
+
+def robust_costs(x: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float
+                 ) -> np.ndarray:
+    """``robust_cost`` of D designs (segments (D, m, 2, 2), same m) at one pose: (D,)."""
+    rh = predicted_ranges_batch(segments_P, Pose2(*x), angles)
+    with np.errstate(invalid="ignore"):
+        e = np.where(np.isfinite(rh), np.minimum(np.abs(ranges[None, :] - rh), 10 * s), np.inf)
+    return np.mean(1.0 - np.exp(-0.5 * (e / s) ** 2), axis=1)
 
 
 def chamfer_cost(x: np.ndarray, segments_P, angles, points: np.ndarray, tree: cKDTree,

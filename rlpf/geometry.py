@@ -57,6 +57,31 @@ def predicted_ranges(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
     return r, np.where(np.isfinite(r), front[j], -1)
 
 
+def predicted_ranges_batch(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
+                           ) -> np.ndarray:
+    """``predicted_ranges`` of D designs at once: segments (D, m, 2, 2) in P, all with the same
+    number of segments; ranges (D, n) (m, inf for no hit). One numpy pass instead of D."""
+    c, s = np.cos(X_LP.yaw), np.sin(X_LP.yaw)
+    ox = -(c * X_LP.x + s * X_LP.y)  # laser origin in P
+    oy = s * X_LP.x - c * X_LP.y
+    a = segments_P[:, :, 0]  # (D, m, 2)
+    e = segments_P[:, :, 1] - a
+    front = e[..., 1] * (a[..., 0] - ox) - e[..., 0] * (a[..., 1] - oy) < 0  # (D, m)
+    ax, ay = a[..., 0] - ox, a[..., 1] - oy
+    ex, ey = e[..., 0], e[..., 1]
+    th = np.asarray(angles, dtype=float) - X_LP.yaw
+    dx = np.cos(th)[None, :, None]
+    dy = np.sin(th)[None, :, None]
+    ax, ay, ex, ey = (v[:, None, :] for v in (ax, ay, ex, ey))
+    denom = dx * ey - dy * ex  # (D, n, m)
+    bad = (np.abs(denom) < 1e-12) | ~front[:, None, :]
+    denom = np.where(bad, 1.0, denom)
+    t = (ax * ey - ay * ex) / denom
+    u = (ax * dy - ay * dx) / denom
+    t = np.where(~bad & (u >= 0.0) & (u <= 1.0) & (t > 1e-9), t, np.inf)
+    return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
+
+
 def range_jacobian(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
                    hit: np.ndarray) -> np.ndarray:
     """d r_hat / d (x, y, yaw) of X_LP for beams that hit segment ``hit`` (>= 0), (n, 3).
