@@ -74,6 +74,8 @@ class OutputError(RlpfDockError, OSError):
 def refuse_overwrite(path, force: bool = False) -> None:
     """Raise OutputExistsError if ``path`` exists and ``force`` is not set; OutputError if it
     cannot be an output file at all (a directory, or in a directory that does not exist)."""
+    if not str(path) or "\0" in str(path):
+        raise OutputError(f"not a file name: {str(path)!r}")
     p = Path(path)
     if p.is_dir():
         raise OutputError(f"{path} is a directory, not an output file")

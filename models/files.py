@@ -47,10 +47,18 @@ def decode_text(data: bytes, path, what: str, error: type[RlpfDockError] = RlpfD
 
 def write_atomic(path, data: bytes | str, force: bool = False) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename; refuses to replace an
-    existing file unless ``force`` (OutputExistsError), OutputError if it cannot be written."""
+    existing file unless ``force`` (OutputExistsError), OutputError if it cannot be written.
+    An existing device or pipe (``/dev/stdout``, with ``force``) is written in place."""
     refuse_overwrite(path, force)
     p = Path(path)
     raw = data.encode() if isinstance(data, str) else data
+    if p.exists() and not p.is_file():  # a device or a pipe (/dev/stdout): never renamed over
+        try:
+            with open(p, "wb") as f:
+                f.write(raw)
+        except OSError as e:
+            raise OutputError(f"cannot write {path}: {e.strerror or e}") from e
+        return
     tmp = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")

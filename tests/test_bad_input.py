@@ -177,3 +177,19 @@ def test_every_error_is_an_rlpf_dock_error():
                 OutputExistsError):
         assert issubclass(cls, RlpfDockError)
     assert np.isfinite(MAX_IMAGE_PIXELS)
+
+
+def test_a_device_output_is_written_in_place_never_replaced():
+    import stat
+
+    write_atomic("/dev/null", "x", force=True)
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+
+
+def test_cli_seeds_and_empty_outputs_are_argument_errors(tmp_path, capsys):
+    from sim.cli import main
+
+    assert main(["scan", "--seed", "-1", "--out", str(tmp_path / "s.json")]) == 2
+    assert "seed must be an integer" in capsys.readouterr().err
+    assert main(["scenario", "show", "single-pallet", "--out", ""]) == 2
+    assert "not a file name" in capsys.readouterr().err

@@ -56,5 +56,22 @@ def test_cli_outputs_and_arguments(tmp_path):
     """No existing output overwritten without --force, no half file, exit 2 with a message for
     every bad argument or unwritable output, nothing escapes main()."""
     for o in fuzz.cli_campaign(tmp_path):
-        assert o.status != "uncaught", f"{o.case.kind}: {o.message}"
+        assert o.status not in ("uncaught", "overwritten"), f"{o.case.kind}: {o.message}"
         assert not o.silently_accepted, f"{o.case.kind}: {o.message}"
+
+
+def test_cli_argv_fuzz(tmp_path):
+    """Generated argv of scenario show / scan / render with valid and invalid values: exit 0
+    exactly when every value is valid, else exit 2 with a message; no output lost."""
+    cli = fuzz.InputClass("CLI argv", fuzz.cli_cases, fuzz.run_cli_case)
+
+    @settings(max_examples=150, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(fuzz.cli_cases())
+    def prop(case):
+        o = fuzz.run_case(cli, case, tmp_path)
+        assert o.status not in ("uncaught", "overwritten"), f"{case.payload}: {o.message}"
+        assert not o.silently_accepted, f"{case.payload} exited 0"
+        assert o.status == "accepted" or case.invalid, f"{case.payload}: {o.message}"
+
+    prop()

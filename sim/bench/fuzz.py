@@ -54,7 +54,7 @@ class Case:
 @dataclass
 class Outcome:
     case: Case
-    status: str  # "accepted", "rejected", "uncaught"
+    status: str  # "accepted", "rejected", "uncaught", "overwritten" (an output lost)
     message: str = ""
 
     @property
@@ -106,10 +106,10 @@ def delete(d, path: tuple):
 
 
 def matches(path: tuple, patterns: tuple[str, ...], elements: bool = True) -> bool:
-    """``path`` is one of ``patterns`` ('[*]' for any index), or (``elements``) a member of
-    one of those lists."""
+    """``path`` is one of ``patterns`` ('[*]' for any index), or (``elements``) inside one of
+    them (a list's members, a mapping's fields)."""
     n = re.sub(r"\[\d+\]", "[*]", name_of(path))
-    return any(n == p or (elements and n.startswith(p + "[")) for p in patterns)
+    return any(n == p or (elements and n.startswith((p + "[", p + "."))) for p in patterns)
 
 
 @dataclass(frozen=True)
@@ -466,12 +466,12 @@ def input_classes() -> dict[str, InputClass]:
 def run_case(cls: InputClass, case: Case, tmp: Path) -> Outcome:
     """Run one case through its loader and classify the outcome."""
     try:
-        cls.run(case, tmp)
+        result = cls.run(case, tmp)
     except RlpfDockError as e:
         return Outcome(case, "rejected", str(e))
     except Exception as e:  # noqa: BLE001 - what the campaign measures
         return Outcome(case, "uncaught", f"{type(e).__name__}: {str(e)[:200]}")
-    return Outcome(case, "accepted")
+    return result if isinstance(result, Outcome) else Outcome(case, "accepted")
 
 
 def campaign(cls: InputClass, cases: int, seed_: int, tmp: Path) -> list[Outcome]:
@@ -529,22 +529,92 @@ def cli_campaign(tmp: Path) -> list[Outcome]:
         try:
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
                 code = main(list(argv))
-        except SystemExit as e:
-            out.append(Outcome(case, "uncaught", f"SystemExit {e.code}"))
-            continue
+        except SystemExit as e:  # argparse's own exit: what a shell sees (status 2, message)
+            code = e.code if isinstance(e.code, int) else 2
         except Exception as e:  # noqa: BLE001
             out.append(Outcome(case, "uncaught", f"{type(e).__name__}: {e}"))
             continue
         kept = existing.read_text() == '{"keep": true}'
         half = [p.name for p in tmp.glob("*.tmp")] + [p.name for p in tmp.glob(".*.tmp")]
         if not kept or half:
-            out.append(Outcome(case, "uncaught", f"output overwritten or left half: {half}"))
+            out.append(Outcome(case, "overwritten", f"output overwritten or left half: {half}"))
         elif invalid and (code != 2 or not err.getvalue().strip()):
             out.append(Outcome(case, "accepted", f"exit {code}, stderr {err.getvalue()!r}"))
         else:
             out.append(Outcome(case, "rejected" if code else "accepted", err.getvalue()))
     ro.chmod(0o755)
     return out
+
+
+VALID = {"scenario": ("single-pallet", "two-pallets", "random:single"),
+         "sensor": ("s300", "nanoscan3"), "seed": ("0", "7", str(2**63 - 1))}
+BAD = {"scenario": ("nope", "random:nope", "", "../x", "single-pallet\n"),
+       "sensor": ("lms9", "", "/dev/null.yaml", "EXISTING"), "seed": ("-1", "x", "1e3", "")}
+OUTS = ("new", "new", "existing", "missing dir", "directory", "empty")
+
+
+def cli_cases() -> st.SearchStrategy[Case]:
+    """argv of the cheap commands (scenario show, scan, render with a bad argument) from pools
+    of valid and invalid values; whether it must fail is decided from the pools."""
+    def arg(key: str):
+        return st.one_of(st.sampled_from(VALID[key]).map(lambda v: (v, True)),
+                         st.sampled_from(BAD[key]).map(lambda v: (v, False)))
+
+    def build(cmd, scen, sensor, seed_, out, force, png):
+        argv = {"show": ["scenario", "show", scen[0]], "scan": ["scan", "--scenario", scen[0],
+                                                                "--sensor", sensor[0]],
+                "render": ["render", "--scenario", scen[0], "--no-shadows"]}[cmd]
+        argv += ["--seed", seed_[0], "--out", out]
+        ok = scen[1] and seed_[1] and (sensor[1] or cmd != "scan") and \
+            out in ("new",) + (("existing",) if force else ())
+        if cmd == "scan" and png is not None:
+            argv += ["--png", png]
+            ok = ok and png in ("new",) + (("existing",) if force else ()) and (
+                png == "new" or png != out)
+        if cmd == "render" and ok:  # a full render is slow: keep render cases invalid
+            argv[-1], ok = "directory", False
+        argv += ["--force"] if force else []
+        return Case(" ".join(argv)[:70], argv, not ok)
+
+    return st.builds(build, st.sampled_from(("show", "scan", "scan", "render")),
+                     arg("scenario"), arg("sensor"), arg("seed"), st.sampled_from(OUTS),
+                     st.booleans(), st.one_of(st.none(), st.sampled_from(OUTS)))
+
+
+def run_cli_case(case: Case, tmp: Path) -> Outcome:
+    """Run ``rlpf-dock`` in-process on the case's argv (the symbolic paths made real) and
+    classify: an exception escaping main, an output overwritten without --force or left half
+    written, an invalid argv that exits 0 or without a message, a valid one that fails."""
+    import contextlib
+    import uuid
+
+    from sim.cli import main
+
+    existing = tmp / "existing.json"
+    existing.write_text('{"keep": true}')
+    paths = {"new": None, "existing": str(existing), "missing dir": str(tmp / "no/x.json"),
+             "directory": str(tmp), "empty": "", "EXISTING": str(existing)}
+    argv = []
+    for a in case.payload:
+        if a == "new":
+            a = str(tmp / f"out-{uuid.uuid4().hex[:8]}.json")
+        argv.append(paths[a] if a in paths else a)
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(argv)
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else 2
+    except Exception as e:  # noqa: BLE001 - what the campaign measures
+        return Outcome(case, "uncaught", f"{type(e).__name__}: {str(e)[:200]}")
+    half = [p.name for p in tmp.glob(".*.tmp")]
+    if (existing.read_bytes() != b'{"keep": true}' and "--force" not in argv) or half:
+        return Outcome(case, "overwritten", f"exit {code}; half files {half}")
+    if code == 0:
+        return Outcome(case, "accepted", err.getvalue())
+    if not err.getvalue().strip() or code != 2:
+        return Outcome(case, "uncaught", f"exit {code} with stderr {err.getvalue()!r}")
+    return Outcome(case, "rejected", err.getvalue())
 
 
 def summarize(name: str, outcomes: list[Outcome]) -> list:
@@ -555,7 +625,8 @@ def summarize(name: str, outcomes: list[Outcome]) -> list:
     valid_rejected = sum(o.status == "rejected" and o.case.invalid is False for o in outcomes)
     no_field = sum(o.field_missing for o in outcomes)
     kinds = len({o.case.kind for o in outcomes})
-    return [name, n, kinds, unc, sil, rej, valid_rejected, no_field]
+    lost = sum(o.status == "overwritten" for o in outcomes)
+    return [name, n, kinds, unc, sil, lost, rej, valid_rejected, no_field]
 
 
 def main(quick: bool = False, seed: int = 0, out: str | None = None,
@@ -564,7 +635,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None,
 
     n = cases if cases is not None else (300 if quick else 2000)
     classes = input_classes()
-    per = max(1, n // (len(classes) + 1))
+    per = max(1, n // len(classes))
     rows, failures = [], []
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
@@ -575,13 +646,16 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None,
             failures += [(cls.name, o) for o in res
                          if o.status == "uncaught" or o.silently_accepted or o.field_missing]
         res = cli_campaign(tmp)
+        clis = InputClass("CLI argv", cli_cases, run_cli_case)
+        res += campaign(clis, max(20, per // 4), seed, tmp)
         rows.append(summarize("CLI argv / outputs", res))
-        failures += [("CLI", o) for o in res if o.status == "uncaught" or o.silently_accepted]
+        failures += [("CLI", o) for o in res
+                     if o.status in ("uncaught", "overwritten") or o.silently_accepted]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     total = ["total"] + [sum(r[i] for r in rows) for i in range(1, len(rows[0]))]
     table(f"bench fuzz: {total[1]} cases, seed {seed} ({time.perf_counter() - t0:.0f} s)",
-          ["input class", "tried", "kinds", "uncaught", "silently accepted", "rejected",
-           "valid rejected", "error without field"], rows + [total],
+          ["input class", "tried", "kinds", "uncaught", "silently accepted",
+           "outputs lost", "rejected", "valid rejected", "error without field"], rows + [total],
           note=f"peak memory of the whole run (max RSS): {peak_mb:.0f} MB (limit 500 MB)")
     for name, o in failures[:60]:
         print(f"  {name}: {o.status}: {o.case.kind} (field {o.case.field}): {o.message}")

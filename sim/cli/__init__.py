@@ -32,6 +32,17 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def seed_arg(text: str) -> int:
+    """argparse type of a seed: an integer in [0, 2**63)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed must be an integer >= 0, got {text!r}") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"a seed must be an integer in [0, 2**63), got {v}")
+    return v
+
+
 def _load(name: str):
     module, _ = SUBCOMMANDS[name]
     try:
@@ -110,12 +121,14 @@ def _main(argv: list[str], debug: bool) -> int:
 
 def _describe(e: Exception) -> str:
     """The message of a user's error; for an OSError, the file and the system's reason."""
+    # OSErrors that reach here come from files written or read by code that does not go
+    # through models.files (e.g. matplotlib, a subcommand's own writer)
     if isinstance(e, RlpfDockError) or not isinstance(e, OSError):
         return str(e)
     if e.filename is None:  # no file named: writing the standard output failed
         _quiet_stdout()
         return f"cannot write the standard output: {e.strerror or e}"
-    return f"cannot write {e.filename}: {e.strerror or e}"
+    return f"{e.filename}: {e.strerror or e}"
 
 
 def _quiet_stdout() -> None:

@@ -9,6 +9,7 @@ import sys
 
 from models.errors import RlpfDockError
 from models.files import check_writable
+from sim.cli import seed_arg
 
 BENCHES: dict[str, str] = {
     "perception": "sim.bench.perception",
@@ -23,7 +24,7 @@ PARTIAL = ".partial.jsonl"  # bench docking streams its finished trials to <out>
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("name", choices=sorted(BENCHES), help="which benchmark")
     p.add_argument("--quick", action="store_true", help="fewer trials (smoke run)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--out", help="also write the figures as JSON to this file")
     p.add_argument("--force", action="store_true",
                    help="overwrite an existing --out (and its .partial.jsonl)")

@@ -15,6 +15,7 @@ import numpy as np
 
 from models.errors import RlpfDockError
 from models.files import check_writable, write_atomic
+from sim.cli import seed_arg
 from sim.world import LIGHTING, Scene
 
 
@@ -22,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=None,
                    help="scenario name ('scenario list') or a scene JSON file "
                         "(default: the default scenario)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scene and of the noise")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the scene and of the noise")
     p.add_argument("--camera", default="default-640x480",
                    help="camera model (default-640x480, hd-1280x720) or a YAML file")
     p.add_argument("--lighting", choices=LIGHTING, default=None,

@@ -12,12 +12,13 @@ from models.errors import RlpfDockError
 from models.files import check_writable, write_atomic
 from models.scanner import load_scanner
 from rlpf.laserscan import LaserScan, write_scan
+from sim.cli import seed_arg
 from sim.scenarios import DEFAULT_SCENARIO, build_scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario name ('scenario list')")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scene and of the noise")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the scene and of the noise")
     p.add_argument("--sensor", default="s300", help="scanner model (s300, nanoscan3, ust-10lx)")
     p.add_argument("--no-noise", action="store_true", help="exact ranges")
     p.add_argument("--out", required=True, help="scan JSON file to write")
