@@ -71,6 +71,9 @@ class FinderConfig:
     design_rounds: int = 2  # design estimate + pose refit rounds for a pallet family
     polish_max_move: float = 0.05  # m: a joint pose-design polish moving more is not kept
     yaw_restarts_deg: tuple[float, ...] = (-2.0, 2.0)  # family fits restarted this far off
+    shift_restarts: tuple[float, ...] = (-0.06, 0.06)  # m along the face, likewise
+    rival_cost_margin: float = 0.01  # a restart this close in cost (mean per beam) at another
+    #   pose is a row-shifted rival: ambiguous
     # local candidate lines: per cluster of points, at most this many lines
     lines_per_cluster: int = 6
     max_pallets: int = 4  # pallets found per scan at most

@@ -532,7 +532,7 @@ class PalletFinder:
         """Pre-check, fit (pose and, for a family, design) and gates of one candidate. A
         family candidate that passes is fitted again from the yaws ``cfg.yaw_restarts_deg``
         away (``_fit``), and judged again if that fits the scan better."""
-        design = self._precheck(c, ctx)
+        design = first = self._precheck(c, ctx)
         if design is None:
             return
         t = time.perf_counter()
@@ -541,16 +541,37 @@ class PalletFinder:
         if settled:  # one geometry per tracked pallet
             fit, design = self._fit_pose(c, track.geometry(), ctx), track.geometry()
         else:
-            fit, design = self._fit(c, design, ctx, (0.0,))
+            fit, design = self._fit(c, design, ctx, [(0.0, 0.0)])[0][1:]
         ctx.timing["fit"] += time.perf_counter() - t
         self._judge_fit(c, fit, design, ctx)
-        if (c.status != REJECTED and not settled and self.config.yaw_restarts_deg
-                and self.spaces[c.pallet].family is not None):
-            t = time.perf_counter()
-            alt = self._fit(c, design, ctx, self.config.yaw_restarts_deg, (fit, design))
-            ctx.timing["fit"] += time.perf_counter() - t
-            if alt is not None:
-                self._judge_fit(c, *alt, ctx)
+        if c.status != REJECTED and not settled and self.spaces[c.pallet].family is not None:
+            self._restart(c, (fit, design), first, ctx)
+
+    def _restart(self, c: Candidate, incumbent: tuple[FitResult, Design], first: Design,
+                 ctx: ScanContext) -> None:
+        """A family candidate that passed, fitted again from yaws ``yaw_restarts_deg`` and
+        shifts along its face ``shift_restarts`` away: the best fit is judged again. A
+        different pose (> duplicate_distance / 2 away) that explains the scan nearly as well
+        (``rival_cost_margin``) is a row-shifted rival: the face's position trades against
+        its blocks' widths, and the candidate is ambiguous. The restarts start from the
+        first-look design ``first``, not the incumbent's (which pulls the pose back)."""
+        cfg = self.config
+        starts = [(0.0, d) for d in cfg.yaw_restarts_deg] + [(y, 0.0) for y in
+                                                           cfg.shift_restarts]
+        t = time.perf_counter()
+        fits = self._fit(c, first, ctx, starts, incumbent)
+        ctx.timing["fit"] += time.perf_counter() - t
+        best = fits[0]
+        if best[1] is not incumbent[0]:
+            self._judge_fit(c, best[1], best[2], ctx)
+        X = best[1].X_LP
+        rival = next((f for f in fits[1:] if f[0] < best[0] + cfg.rival_cost_margin and np.hypot(
+            f[1].X_LP.x - X.x, f[1].X_LP.y - X.y) > cfg.duplicate_distance / 2), None)
+        if rival is not None and c.status == ACCEPTED:
+            c.status, c.reason = AMBIGUOUS, (
+                f"a row-shifted rival at ({rival[1].X_LP.x:.3f}, {rival[1].X_LP.y:.3f}) with "
+                f"other block sizes explains the scan nearly as well (cost {rival[0]:.3f} vs "
+                f"{best[0]:.3f}); needs the camera consensus")
 
     def _judge_fit(self, c: Candidate, fit: FitResult, design: Design,
                    ctx: ScanContext) -> None:
@@ -630,20 +651,21 @@ class PalletFinder:
                       c.X_LP_init, sigma, coarse_scales=self.config.fit_coarse_scales,
                       final_scale=max(3 * sigma, 0.015), max_evals=self.config.fit_max_evals)
 
-    def _fit(self, c: Candidate, design: Design, ctx: ScanContext, yaws_deg: tuple[float, ...],
+    def _fit(self, c: Candidate, design: Design, ctx: ScanContext,
+             starts: list[tuple[float, float]],
              incumbent: tuple[FitResult, Design] | None = None
-             ) -> tuple[FitResult, Design] | None:
+             ) -> list[tuple[float, FitResult, Design]]:
         """Direct-search fit of the pose; for a family, the design estimated with it
-        (``_fit_design``) from each of the yaws ``yaws_deg`` away from the start (a face seen
-        by few beams gives a yaw a degree or two off, from which the alternation of pose fit and
-        design search does not come back). The start is the incumbent's pose, or the pose-only
-        fit from the template. The lowest beam-range cost over one fixed sector of beams wins;
-        None if that is the incumbent."""
+        (``_fit_design``) from each start (shift along the face m, yaw deg) away from the
+        incumbent's pose, or from the pose-only fit of the template pose (a face seen by few
+        beams gives a yaw a degree or two off, from which the alternation of pose fit and design
+        search does not come back). Returns (beam-range cost over one fixed sector, fit,
+        design) of the incumbent and every start, best first."""
         space = self.spaces[c.pallet]
         scale = max(3 * self.sensor.noise.range_sigma, 0.015)
         start = incumbent[0] if incumbent else self._fit_pose(c, design, ctx)
         if space.family is None:
-            return start, design
+            return [(0.0, start, design)]
         idx = sector(space.segments(space.template_model_design()), start.X_LP, ctx.angles,
                      ~np.isnan(ctx.ranges), margin=np.radians(5.0))
         a, r = ctx.angles[idx], np.where(np.isnan(ctx.ranges[idx]), np.inf, ctx.ranges[idx])
@@ -651,14 +673,13 @@ class PalletFinder:
         def cost(f: FitResult, d: Design) -> float:
             return robust_cost(f.X_LP.to_array(), space.segments(d), a, r, scale)
 
-        best = (cost(*incumbent), None) if incumbent else None
-        for dyaw in yaws_deg:
-            X0 = Pose2(start.X_LP.x, start.X_LP.y, start.X_LP.yaw + np.radians(dyaw))
+        out = [(cost(*incumbent), *incumbent)] if incumbent else []
+        for dy, dyaw in starts:
+            X0 = start.X_LP @ Pose2(0.0, dy, np.radians(dyaw))
             f, d = self._fit_design(space, design, X0, ctx.ranges, ctx.angles)
-            k = cost(f, d)
-            if best is None or k < best[0] - 1e-9:
-                best = (k, (f, d))
-        return best[1]
+            out.append((cost(f, d), f, d))
+        out.sort(key=lambda t: t[0])  # stable: the incumbent wins ties
+        return out
 
     def _fit_design(self, space: DesignSpace, design: Design, X0: Pose2, ranges,
                     angles) -> tuple[FitResult, Design]:

@@ -29,6 +29,7 @@ from rlpf.geometry import (
     silhouette_information,
 )
 from rlpf.laserscan import LaserScan
+from sim.as_built import as_built_pallet
 from sim.bench.common import pct, table, write_json
 from sim.ground_truth import face_poses, visibility
 from sim.scenarios import random_scenario
@@ -234,35 +235,51 @@ def detection(sensor: str, n: int, seed: int) -> dict:
             "disturber": dict(disturber), "pose_outliers": outliers}
 
 
+def _speed_row(spec, finder, n_pal: int, n: int, seed: int, as_built: bool) -> tuple:
+    """CPU time per scan (process time, ms) of ``finder`` on ``n`` scenes of ``n_pal`` pallets
+    2.5-4 m ahead (drawings, or as-built 1200 x 800 pallets) before a wall."""
+    rng = np.random.default_rng(seed)
+    times, stages = [], []
+    for _ in range(n):
+        d = rng.uniform(2.5, 4.0)
+        poses = [Pose2(d, (j - (n_pal - 1) / 2) * 1.1, np.radians(rng.uniform(-12, 12)))
+                 for j in range(n_pal)]
+        pals = [as_built_pallet(rng, "block-1200x800-800", X) if as_built
+                else PalletInstance("epal-800", X) for X in poses]
+        sc = Scene("speed", pals, [box("wall", d + 2.5, 0, 0, 0.2, 12, 2)])
+        r, _ = sc.scan(spec, rng)
+        scan = LaserScan.from_spec(spec, r)
+        t = time.process_time()
+        res = finder.find(scan)
+        times.append(1e3 * (time.process_time() - t))
+        stages.append(res.timing_ms)
+    st = {k: float(np.median([s[k] for s in stages])) for k in stages[0]}
+    return times, st
+
+
 def speed(quick: bool, seed: int) -> dict:
-    out = {}
-    rows = []
+    """Time per scan: the drawing (epal-800 in a world of drawings) and the family
+    (block-1200x800-800, design estimation included, in a world of as-built pallets)."""
+    out, rows = {}, []
+    goals = {1: 3.0, 3: 8.0}  # ms, S300, family included (issue #11)
     for sensor in ("s300", "nanoscan3"):
         spec = load_scanner(sensor)
-        finder = PalletFinder(["epal-800"], spec)
-        for n_pal in (1, 3):
-            rng = np.random.default_rng(seed)
-            times, stages = [], []
-            for _ in range(30 if quick else 200):
-                d = rng.uniform(2.5, 4.0)
-                pals = [PalletInstance("epal-800", Pose2(d, (j - (n_pal - 1) / 2) * 1.1,
-                                                         np.radians(rng.uniform(-12, 12))))
-                        for j in range(n_pal)]
-                sc = Scene("speed", pals, [box("wall", d + 2.5, 0, 0, 0.2, 12, 2)])
-                r, _ = sc.scan(spec, rng)
-                scan = LaserScan.from_spec(spec, r)
-                t = time.perf_counter()
-                res = finder.find(scan)
-                times.append(1e3 * (time.perf_counter() - t))
-                stages.append(res.timing_ms)
-            st = {k: float(np.median([s[k] for s in stages])) for k in stages[0]}
-            rows.append([spec.name, spec.num_beams, n_pal, np.median(times), pct(times, 99),
-                         st["pixelize"], st["hough"], st["template"], st["fit"], st["pcp"]])
-            out[f"{sensor}-{n_pal}"] = {"median_ms": float(np.median(times)),
-                                        "p99_ms": pct(times, 99), "stages_ms": st}
-    table("Time per scan (ms), one process", ["sensor", "beams", "pallets", "median", "p99",
-                                               "pixelize", "hough", "template", "fit", "pcp"],
-          rows, "stage columns: medians; goal median <= 5 ms for the S300 with one pallet")
+        for label, names, built in (("drawing epal-800", ["epal-800"], False),
+                                    ("family block-1200x800", ["block-1200x800-800"], True)):
+            finder = PalletFinder(names, spec)
+            for n_pal in (1, 3):
+                times, st = _speed_row(spec, finder, n_pal, 30 if quick else 150, seed, built)
+                med = float(np.median(times))
+                verdict = ("PASS" if med <= goals[n_pal] else "FAIL") if (
+                    sensor == "s300" and built) else ""
+                rows.append([spec.name, label, n_pal, med, pct(times, 99), st["hough"],
+                             st["template"], st["fit"], st["pcp"], verdict])
+                out[f"{sensor}-{label.split()[0]}-{n_pal}"] = {
+                    "median_ms": med, "p99_ms": pct(times, 99), "stages_ms": st}
+    table("CPU time per scan (ms), one process", ["sensor", "finder", "pallets", "median", "p99",
+                                                   "hough", "template", "fit", "pcp", "goal"],
+          rows, "stage columns: medians of wall time; goal (issue #11): S300 with the family, "
+                "median <= 3 ms with one pallet and <= 8 ms with three")
     return out
 
 
