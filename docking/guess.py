@@ -78,6 +78,26 @@ def reachability(start: np.ndarray, target: Pose2, spec: VehicleSpec,
     return None, ""
 
 
+def _bezier_path(a: np.ndarray, b: np.ndarray, psi0: float, psi1: float, m: int = 400):
+    """m points (m, 2) of the cubic Bezier curve from a (heading psi0) to b (psi1), handles
+    0.4 x the distance, with its curvature (1/m) and unwrapped heading (rad) at each point."""
+    dist = float(np.hypot(*(b - a)))
+    lam = 0.4 * dist
+    ctrl = np.array([a, a + lam * np.array([np.cos(psi0), np.sin(psi0)]),
+                     b - lam * np.array([np.cos(psi1), np.sin(psi1)]), b])
+    tt = np.linspace(0.0, 1.0, m)[:, None]
+    pts = ((1 - tt) ** 3 * ctrl[0] + 3 * (1 - tt) ** 2 * tt * ctrl[1]
+           + 3 * (1 - tt) * tt ** 2 * ctrl[2] + tt ** 3 * ctrl[3])
+    d1 = (3 * (1 - tt) ** 2 * (ctrl[1] - ctrl[0]) + 6 * (1 - tt) * tt * (ctrl[2] - ctrl[1])
+          + 3 * tt ** 2 * (ctrl[3] - ctrl[2]))
+    d2 = 6 * (1 - tt) * (ctrl[2] - 2 * ctrl[1] + ctrl[0]) + 6 * tt * (ctrl[3] - 2 * ctrl[2]
+                                                                        + ctrl[1])
+    speed = np.maximum(np.hypot(d1[:, 0], d1[:, 1]), 1e-9)
+    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed ** 3
+    heading = psi0 + np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]) - psi0)
+    return pts, kappa, heading
+
+
 def kinematic_guess(start: np.ndarray, target: Pose2, u_entry: float, spec: VehicleSpec,
                     params: VehicleParams, n_knots: int,
                     speed_cap: float | None = None,
@@ -94,21 +114,8 @@ def kinematic_guess(start: np.ndarray, target: Pose2, u_entry: float, spec: Vehi
     psi1 = psi0 + float(wrap_angle(target.yaw - psi0))
     a = np.array([x0 + L * np.cos(psi0), y0 + L * np.sin(psi0)])
     b = np.array([target.x + L * np.cos(psi1), target.y + L * np.sin(psi1)])
-    dist = float(np.hypot(*(b - a)))
-    lam = 0.4 * dist
-    ctrl = np.array([a, a + lam * np.array([np.cos(psi0), np.sin(psi0)]),
-                     b - lam * np.array([np.cos(psi1), np.sin(psi1)]), b])
-    m = 400
-    tt = np.linspace(0.0, 1.0, m)[:, None]
-    pts = ((1 - tt) ** 3 * ctrl[0] + 3 * (1 - tt) ** 2 * tt * ctrl[1]
-           + 3 * (1 - tt) * tt ** 2 * ctrl[2] + tt ** 3 * ctrl[3])
-    d1 = (3 * (1 - tt) ** 2 * (ctrl[1] - ctrl[0]) + 6 * (1 - tt) * tt * (ctrl[2] - ctrl[1])
-          + 3 * tt ** 2 * (ctrl[3] - ctrl[2]))
-    d2 = 6 * (1 - tt) * (ctrl[2] - 2 * ctrl[1] + ctrl[0]) + 6 * tt * (ctrl[3] - 2 * ctrl[2]
-                                                                        + ctrl[1])
-    speed = np.maximum(np.hypot(d1[:, 0], d1[:, 1]), 1e-9)
-    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed ** 3
-    heading = psi0 + np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]) - psi0)
+    pts, kappa, heading = _bezier_path(a, b, psi0, psi1)
+    m = len(pts)
     seg = np.hypot(*np.diff(pts, axis=0).T)
     arc = np.r_[0.0, np.cumsum(seg)]
     total = arc[-1]

@@ -59,7 +59,6 @@ from docking.dynamics import (
     VehicleParams,
     X,
     Y,
-    vehicle_dynamics,
 )
 from docking.guess import engagement_pose, kinematic_guess, reach_limit, reachability
 from docking.nlp import DockingNlp, SolverStatus
@@ -127,7 +126,8 @@ class SolveOptions:
 
     ``method``: "ipopt_exact" (IPOPT with exact Hessians, :mod:`docking.casadi_ipopt`),
     "ipm" (the hand-written interior point, :mod:`docking.ipm`) or "nlp" (Drake's SNOPT /
-    IPOPT); ``max_iter``: the iteration budget of each attempt (deterministic);
+    IPOPT); ``max_iter``: the iteration budget of each attempt (deterministic; an attempt is
+    one kinematic guess of one solver);
     ``time_limit``: CPU s over all attempts, the real-time mode (None: no time limit, the
     result depends on the inputs only); ``fallback``: to the Drake NLP solver when the
     interface solver fails."""
@@ -136,6 +136,8 @@ class SolveOptions:
     max_iter: int | None = None
     time_limit: float | None = None
     fallback: bool | None = None
+    alternate: bool | None = None  # a failed cold plan tried with the other interface solver
+    #   (None: settings.cold_alternate when ``fallback``, else no: a budgeted call stays in it)
 
 
 @dataclass(frozen=True)
@@ -223,6 +225,9 @@ class OcpSettings:
     # a cold plan rejected as INACCURATE is solved again on this many times the segments
     # (1: never; the plan then has refine_factor * knots + 1 knots)
     refine_factor: int = 2
+    # a failed cold plan of one solver of the NLP interface is tried with the other (in the
+    # deterministic mode, before the NLP fallback; SolveOptions.alternate)
+    cold_alternate: bool = True
     terminal_weight_pos: float = 1e4  # 1/m^2
     terminal_weight_yaw: float = 1e4  # 1/rad^2
     terminal_tol_pos: float = 0.01  # m
@@ -272,7 +277,7 @@ class DockingPlan:
 
     def state_trajectory(self, params: VehicleParams) -> PiecewisePolynomial:
         """Cubic Hermite interpolation of the 11 vehicle states (the collocation polynomial)."""
-        zdot = vehicle_dynamics(self.z[:, :NX].T, self.w.T, params)
+        zdot = f_values(self.z[:, :NX], self.w, params)[:, :NX].T  # the compiled kernels
         return PiecewisePolynomial.CubicHermite(self.t, self.z[:, :NX].T, zdot)
 
     def input_trajectory(self) -> PiecewisePolynomial:
@@ -407,12 +412,9 @@ class DockingOcp:
     def _foh_quadratic(self) -> np.ndarray:
         """Q with a^T Q a = int_0^1 a(zeta)^2 dzeta for a first-order hold on the knots."""
         N = self.N
-        q = np.zeros((N + 1, N + 1))
-        for k in range(N):
-            q[k, k] += 1.0 / 3.0
-            q[k + 1, k + 1] += 1.0 / 3.0
-            q[k, k + 1] += 1.0 / 6.0
-            q[k + 1, k] += 1.0 / 6.0
+        d = np.full(N + 1, 2.0 / 3.0)
+        d[[0, N]] = 1.0 / 3.0
+        q = np.diag(d) + np.diag(np.full(N, 1.0 / 6.0), 1) + np.diag(np.full(N, 1.0 / 6.0), -1)
         return q / N
 
     def _path_state_bounds(self, start: np.ndarray | None):
@@ -598,10 +600,28 @@ class DockingOcp:
         plan = None
         if opts.method in INTERFACE_METHODS:
             plan = self._refined(self._solve_interface(opts, req, x0, kinematic), req, opts)
+            if (not plan.success and kinematic is not None and opts.alternate
+                    and opts.time_limit is None):
+                plan = self._alternate(plan, opts, req, x0, kinematic)
             if plan.success or not opts.fallback:
                 return self._classify_unreachable(plan, req)
         plan = self._solve_nlp(req, x0, plan)
         return self._classify_unreachable(plan, req)
+
+    def _alternate(self, plan: DockingPlan, opts: SolveOptions, req: _Request, x0: np.ndarray,
+                   kinematic) -> DockingPlan:
+        """A failed cold plan of one interface solver: the other from the same guesses (their
+        failures differ: ``bench ocp``); the times and iterations of both are counted."""
+        other = next(m for m in INTERFACE_METHODS if m != opts.method)
+        alt = self._refined(self._solve_interface(replace(opts, method=other), req, x0,
+                                                  kinematic), req, opts)
+        keep, first = (alt, plan) if alt.success else (plan, alt)
+        keep.solve_time, keep.cpu_time = (alt.solve_time + plan.solve_time,
+                                          alt.cpu_time + plan.cpu_time)
+        keep.iterations = (alt.iterations or 0) + (plan.iterations or 0)
+        keep.reason += (f" (after {first.solver}: {first.status.value})" if alt.success
+                        else f"; then {other}: {alt.status.value}: {alt.reason}")
+        return keep
 
     def _refined(self, plan: DockingPlan, req: _Request, opts: SolveOptions) -> DockingPlan:
         """A cold plan the solver converged to but whose collocation error is too large
@@ -614,16 +634,21 @@ class DockingOcp:
                 or n_fine > MAX_KNOTS):
             return plan
         if self._fine is None:
-            self._fine = DockingOcp(self.spec, replace(st, knots=n_fine), self.weights,
-                                    dict(self.solver_options), self.params)
+            terminal = "hard" if st.terminal == "soft_warm" else st.terminal
+            self._fine = DockingOcp(self.spec, replace(st, knots=n_fine, terminal=terminal,
+                                                       refine_factor=1, cold_alternate=False),
+                                    self.weights, dict(self.solver_options), self.params)
         fine = self._fine
         fine.set_weights(self.weights)
-        tk = np.linspace(0.0, plan.T, n_fine + 1)
-        zg = plan.state_trajectory(self.params).vector_values(tk).T
-        zg = np.concatenate([zg, np.interp(tk, plan.t, plan.z[:, S])[:, None]], axis=1)
-        wg = plan.input_trajectory().vector_values(tk).T
-        out = fine.solve(req.z0, req.pallet, guess=(zg, wg, plan.T),
+        # the coarse plan as the fine program's warm start (re-sampled on its knots; a small
+        # barrier parameter: the guess is near the fine optimum), the start as measured
+        # (the twin is private: its last plan is this converged one, rejected only by the
+        # accuracy check the finer mesh is for)
+        fine._last, fine._resume = replace(plan, status=PlanStatus.SUCCESS), None
+        fine.forget_multipliers()
+        out = fine.solve(req.z0, req.pallet, warm_start=True,
                          options=replace(opts, fallback=False))
+        out.warm = False
         out.solve_time += plan.solve_time
         out.cpu_time += plan.cpu_time
         out.iterations = (out.iterations or 0) + (plan.iterations or 0)
@@ -644,7 +669,9 @@ class DockingOcp:
             st.ipm_max_iter if warm else st.ipm_cold_max_iter)
         time_limit = o.time_limit if options is not None else self.ipm_time_limit
         fallback = o.fallback if o.fallback is not None else self.nlp_fallback
-        return SolveOptions(method, int(max_iter), time_limit, bool(fallback))
+        alternate = o.alternate if o.alternate is not None else (st.cold_alternate
+                                                                  and bool(fallback))
+        return SolveOptions(method, int(max_iter), time_limit, bool(fallback), bool(alternate))
 
     def _failed_plan(self, status: PlanStatus, reason: str, pal: Pose2, z0: np.ndarray,
                      target: Pose2) -> DockingPlan:
@@ -785,7 +812,7 @@ class DockingOcp:
         the checked plan."""
         solver = self.interface_solver(opts.method)
         t0, c0 = time.perf_counter(), time.process_time()
-        iters, ev_t, lin_t, notes, out, plan = 0, 0.0, 0.0, [], None, None
+        iters, ev_t, lin_t, notes, out, plan, best = 0, 0.0, 0.0, [], None, None, None
         for k, (frac, restart) in enumerate(self._attempts(req.warm, kinematic)):
             left = (None if opts.time_limit is None
                     else opts.time_limit - (time.process_time() - c0))
@@ -809,11 +836,18 @@ class DockingOcp:
                 if plan.success:
                     break
                 notes.append(f"{label}plan rejected: {plan.reason}")
+                if plan.status is PlanStatus.INACCURATE and (
+                        best is None or sum(plan.end_error_estimate)
+                        < sum(best.end_error_estimate)):
+                    best = plan  # the one to refine (see _refined) if none passes
             else:
                 notes.append(label + out.reason)
                 plan = self._make_plan(out.x, req, PLAN_STATUS[out.status],
                                        f"{opts.method} did not converge: " + "; then ".join(notes),
                                        opts.method, ev_t)
+        if not plan.success and best is not None and best is not plan:
+            best.reason = f"{best.reason} (the most accurate of: {'; then '.join(notes)})"
+            plan = best
         plan.iterations, plan.linalg_time = iters, lin_t
         plan.solve_time = time.perf_counter() - t0
         plan.cpu_time = time.process_time() - c0

@@ -14,7 +14,6 @@ from models.frames import Pose2
 
 START = np.array([0.0, 0.0, 0.15, 0.3])
 PALLET = Pose2(5.5, 0.6, 0.1)
-ALONE = SolveOptions(fallback=False)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +88,8 @@ def test_statuses_are_typed(ocp20, method):
                     options=SolveOptions(method=method, max_iter=2, fallback=False))
     assert p.status is PlanStatus.ITERATION_LIMIT and p.status == "iteration_limit"
     assert p.solver_status is SolverStatus.ITERATION_LIMIT
-    assert p.iterations <= 2 * len(ocp20.settings.cold_guess_speeds)
+    # the budget is per attempt (each kinematic guess; without a fallback no other solver)
+    assert 0 < p.iterations <= 2 * len(ocp20.settings.cold_guess_speeds)
     p = ocp20.solve(START, PALLET, warm_start=False,
                     options=SolveOptions(method=method, time_limit=0.0, fallback=False))
     assert p.status is PlanStatus.TIME_LIMIT and not p.success
@@ -142,3 +142,19 @@ def test_figure13_is_unchanged(spec, method):
         assert p.success, p.reason
         assert (round(p.T, 3), round(p.distance, 3), round(p.cost["J"], 3)) == (
             4.239, 4.461, 2.029)
+
+
+def test_a_failed_cold_plan_is_tried_with_the_other_solver(spec):
+    """From rest to a pallet 1.9 m ahead and 0.9 m aside the interior point does not converge
+    from any kinematic guess; with ``alternate`` IPOPT (exact Hessian) gets the same guesses
+    and plans; without it (a budgeted call) the failure stands."""
+    ocp = DockingOcp(spec, OcpSettings(knots=40))
+    pal = Pose2(4.8, 0.9, 0.2)
+    alone = ocp.solve([0, 0, 0, 0], pal, warm_start=False,
+                      options=SolveOptions(method="ipm", fallback=False))
+    assert not alone.success and alone.solver == "ipm"
+    p = ocp.solve([0, 0, 0, 0], pal, warm_start=False,
+                  options=SolveOptions(method="ipm", fallback=False, alternate=True))
+    assert p.success and p.solver == "ipopt_exact", p.reason
+    assert "after ipm" in p.reason and p.iterations > alone.iterations
+    assert p.cpu_time > alone.cpu_time  # both solvers' times

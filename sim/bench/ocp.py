@@ -74,15 +74,16 @@ def _equal_optimum(a: DockingPlan, b: DockingPlan) -> bool:
 def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
     """Cold solves, warm re-solves and the next warm re-solve of both solvers, interleaved
     problem by problem; each solver warm-starts from its own plans."""
-    ocps = {s: DockingOcp(spec, OcpSettings(knots=n, cold_method=s, warm_method=s))
-            for s in SOLVERS}
+    ocps = {s: DockingOcp(spec, OcpSettings(knots=n, cold_method=s, warm_method=s,
+                                            cold_alternate=False)) for s in SOLVERS}
     opts = SolveOptions(fallback=False, time_limit=None)
     for o in ocps.values():  # built before the timing (IPOPT: its CasADi functions)
         o.interface_solver(o.settings.cold_method)
     st = ocps[PEER].settings
     ocps[PEER].interface_solver(PEER).prebuild(st.ipm_cold_max_iter, st.ipm_max_iter)
     rec = {(k, s): {"cpu": [], "wall": [], "it": [], "ev": [], "lin": [], "fail": 0}
-           for k in KINDS for s in SOLVERS}
+           for k in KINDS for s in (*SOLVERS, "default")}
+    statuses: dict[str, dict[str, int]] = {s: {} for s in (*SOLVERS, "default")}
     equal = {k: [0, 0] for k in KINDS}  # equal optima, both succeeded
     fails: dict[str, list] = {s: [] for s in SOLVERS}
     prng = np.random.default_rng(seed)
@@ -111,6 +112,12 @@ def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
                                  "status": plans[s].status.value,
                                  "reason": plans[s].reason[:300]})
         _count_equal(equal["cold"], plans)
+        _keep_default(rec[("cold", "default")], plans)
+        dflt = plans[MEASURED_COLD_METHOD]
+        if not dflt.success:
+            dflt = next(p for s, p in plans.items() if s != MEASURED_COLD_METHOD)
+        for s, p in ((*plans.items(), ("default", dflt))):
+            statuses[s][p.status.value] = statuses[s].get(p.status.value, 0) + 1
         ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
         if not ref.success:
             continue
@@ -127,7 +134,29 @@ def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
             z1, pal1 = _moved(ref, ocps["ipm"], moves)
     print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s)", flush=True)
     return {"records": {f"{k}/{s}": v for (k, s), v in rec.items()},
-            "equal_optimum": equal, "cold_failures": fails}
+            "equal_optimum": equal, "cold_failures": fails, "cold_statuses": statuses}
+
+
+def _keep_default(r: dict, plans: dict) -> None:
+    """The measured default cold path from the solvers' own results: the default method's
+    plan, or after its failure the other's (the alternate runs the same attempts), times
+    summed."""
+    first = plans[MEASURED_COLD_METHOD]
+    other = next(p for s, p in plans.items() if s != MEASURED_COLD_METHOD)
+    if first.success:
+        plan, cpu, wall = first, first.cpu_time, first.solve_time
+    elif other.success:
+        plan, cpu, wall = (other, first.cpu_time + other.cpu_time,
+                           first.solve_time + other.solve_time)
+    else:
+        r["fail"] += 1
+        return
+    r["cpu"].append(cpu)
+    r["wall"].append(wall)
+    r["it"].append(float((first.iterations or 0) + (0 if plan is first else
+                                                     other.iterations or 0)))
+    r["ev"].append(float("nan"))
+    r["lin"].append(float("nan"))
 
 
 def _count_equal(acc: list, plans: dict) -> None:
@@ -141,7 +170,7 @@ def _speed_rows(n: int, res: dict) -> list[list]:
     rows = []
     for kind in KINDS:
         med = {}
-        for s in SOLVERS:
+        for s in (*SOLVERS, "default") if kind == "cold" else SOLVERS:
             r = res["records"][f"{kind}/{s}"]
             cpu, wall = np.array(r["cpu"]) * 1e3, np.array(r["wall"]) * 1e3
             med[s] = (_pct(cpu, 50), _pct(wall, 50))
@@ -158,10 +187,19 @@ def _speed_rows(n: int, res: dict) -> list[list]:
 def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     spec = load_vehicle("reference-forklift")
     report: dict = {"vehicle": spec.name, "quick": quick, "seed": seed}
-    tip = spec.forks.tip_x
-    # 1. Figure 13 -----------------------------------------------------------------------------
     ocp = DockingOcp(spec, OcpSettings(knots=40, cold_method=MEASURED_COLD_METHOD))
-    pallet = Pose2(tip + FIG13_AHEAD, 0.0, 0.0)
+    fig_plans = _figure13(spec, ocp, report, out)
+    _correctness(spec, ocp, fig_plans, report, quick, seed)
+    _speed(spec, report, quick, seed)
+    if out:
+        Path(out).write_text(json.dumps(report, indent=2, default=str))
+        print(f"wrote {out}")
+    return 0
+
+
+def _figure13(spec, ocp: DockingOcp, report: dict, out: str | None) -> list[DockingPlan]:
+    """Figure 13: the two manoeuvres, T, s and the cost parts (PNG next to ``out``)."""
+    pallet = Pose2(spec.forks.tip_x + FIG13_AHEAD, 0.0, 0.0)
     fig_plans, rows = [], []
     for psi0 in FIG13_HEADINGS:
         plan = ocp.solve([0.0, 0.0, psi0, 0.0], pallet, warm_start=False)
@@ -177,18 +215,22 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     report["figure13"] = [dict(zip(["psi0_deg", "status", "T", "s", "J", "J_time", "J_dist",
                                     "J_steer", "J_drive", "solve_ms"], r, strict=True))
                           for r in rows]
-    if out:
+    if out and all(p.success for p in fig_plans):
         from docking.plot import plot_plans
 
         png = Path(out).with_suffix(".fig13.png")
-        if all(p.success for p in fig_plans):
-            plot_plans(fig_plans, spec, ocp.params, png,
-                       labels=[f"psi0 = {np.degrees(h):+.0f} deg" for h in FIG13_HEADINGS],
-                       title="Figure 13: rear wheel (solid), front wheels (dashed)")
-            print(f"  plot: {png}")
-    # 2. correctness ---------------------------------------------------------------------------
+        plot_plans(fig_plans, spec, ocp.params, png,
+                   labels=[f"psi0 = {np.degrees(h):+.0f} deg" for h in FIG13_HEADINGS],
+                   title="Figure 13: rear wheel (solid), front wheels (dashed)")
+        print(f"  plot: {png}")
+    return fig_plans
+
+
+def _correctness(spec, ocp: DockingOcp, fig_plans: list, report: dict, quick: bool,
+                 seed: int) -> None:
+    """The returned inputs integrated open loop by Drake's Simulator."""
     rng = np.random.default_rng(seed)
-    rows = []
+    tip = spec.forks.tip_x
     checks = [("fig13 +20", fig_plans[0]), ("fig13 -20", fig_plans[1])]
     for i in range(3 if quick else 6):  # warm re-solves (interior point or its fallback)
         st, pal = _random_problem(rng, tip)
@@ -202,6 +244,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         for i in range(1 if quick else 2):
             st, pal = _random_problem(rng, tip)
             checks.append((f"random N={n} #{i}", o.solve(st, pal, warm_start=False)))
+    rows = []
     for name, plan in checks:
         if not plan.success:
             rows.append([name, plan.status.value, "-", "-", "-", "-"])
@@ -215,11 +258,14 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
            ["case", "status", "end pos err [mm]", "end yaw err [deg]", "max limit excess",
             "within 1 cm/0.2 deg"], rows)
     report["correctness"] = rows
-    # 3. speed: the project's interior point and its peer, IPOPT with exact Hessians -------------
+
+
+def _speed(spec, report: dict, quick: bool, seed: int) -> None:
+    """The project's interior point and its peer, IPOPT with exact Hessians, per N."""
     n_problems = 12 if quick else 150
     rows, speed = [], {}
     for n in (20, 40, 80):
-        speed[n] = _speed_at(spec, n, n_problems, seed + n, tip)
+        speed[n] = _speed_at(spec, n, n_problems, seed + n, spec.forks.tip_x)
         rows += _speed_rows(n, speed[n])
     _table(f"Speed: {n_problems} random docking problems per N, one thread, interleaved (warm = "
            "re-solve after 0.1 s along the plan, pallet moved ~3 cm / 0.3 deg; chain = the "
@@ -228,15 +274,13 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     print(f"  ipm: the project's exact-Hessian interior point (docking/ipm.py); {PEER}: IPOPT\n"
           "  3.14 with exact Hessians (casadi's, MUMPS) on the same DockingNlp (CasADi SX of\n"
           "  the same equations: docking/casadi_ipopt.py). Same problems, guesses (cold: the\n"
-          "  kinematic guesses at 100/50/30 % speed in turn), warm chains, checks; no fallback.\n"
-          "  ratio = ipm / peer (medians); equal opt = both succeeded and |J_a - J_b| <= 1e-4\n"
-          "  (1 + |J|); failures = not a checked plan. CPU = this process's CPU time, up to\n"
-          "  the checked plan. Machine load during the run: "
+          "  kinematic guesses at 100/50/30 % speed in turn, an inaccurate plan refined on 2N),\n"
+          "  warm chains, checks; no fallback. default (cold): the measured default path,\n"
+          f"  {MEASURED_COLD_METHOD} then the other solver when it fails (times summed), no\n"
+          "  SNOPT. ratio = ipm / peer (medians); equal opt = both succeeded and |J_a - J_b|\n"
+          "  <= 1e-4 (1 + |J|); failures = not a checked plan (statuses in the JSON). CPU =\n"
+          "  this process's CPU time, up to the checked plan. Machine load during the run: "
           f"{os.getloadavg()[0]:.1f} (1-min average, {os.cpu_count()} cores)")
     print("  goals at N = 40: warm <= 0.5x the peer, cold <= 1.0x; 0 cold failures per N")
     report["speed"] = speed
     report["speed_table"] = rows
-    if out:
-        Path(out).write_text(json.dumps(report, indent=2, default=str))
-        print(f"wrote {out}")
-    return 0

@@ -75,17 +75,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
-def run(args: argparse.Namespace) -> int:
+def _settings(args: argparse.Namespace):
+    """OcpSettings of the command line: knots, entry speed, standoff, the solver path."""
     from dataclasses import replace
+
+    from docking.ocp import MEASURED_COLD_METHOD, OcpSettings
+
+    settings = OcpSettings(knots=args.knots, entry_speed=args.entry_speed,
+                           standoff=args.standoff, cold_method=MEASURED_COLD_METHOD)
+    if args.solver in ("snopt", "ipopt"):
+        return replace(settings, solver=args.solver, cold_method="nlp")
+    if args.solver != "default":
+        return replace(settings, cold_method=args.solver)
+    return settings
+
+
+def _simulator_check(plan, params) -> dict:
+    """The profile integrated open loop by Drake's Simulator; NoSafePlanError if it misses
+    the engagement pose by more than 1 cm / 0.2 deg."""
+    from docking.ocp import PlanStatus
+    from docking.verify import simulate_plan
+
+    chk = simulate_plan(plan, params)
+    if chk.position_error > 0.01 or chk.heading_error > np.radians(0.2):
+        raise NoSafePlanError(PlanStatus.INACCURATE, (
+            f"the open-loop simulation of the profile misses the engagement pose by "
+            f"{chk.position_error:.3f} m / {np.degrees(chk.heading_error):.2f} deg"))
+    return {"position_error_m": chk.position_error, "heading_error_rad": chk.heading_error,
+            "lateral_error_m": chk.lateral_error}
+
+
+def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from docking.ocp import (
-        MEASURED_COLD_METHOD,
-        DockingOcp,
-        OcpSettings,
-        OcpWeights,
-        PlanStatus,
-    )
+    from docking.ocp import DockingOcp, OcpWeights
     from docking.profile import check_writable, sidecar_path, write_profile
     from models.frames import Pose2
     from models.vehicle import load_vehicle
@@ -104,29 +127,11 @@ def run(args: argparse.Namespace) -> int:
     outputs = [out, sidecar_path(out)] + ([Path(args.png)] if args.png else [])
     check_writable(outputs, args.force)  # refuse before spending time on the solve
     spec = load_vehicle(args.vehicle)
-    settings = OcpSettings(knots=args.knots, entry_speed=args.entry_speed,
-                           standoff=args.standoff, cold_method=MEASURED_COLD_METHOD)
-    if args.solver in ("snopt", "ipopt"):
-        settings = replace(settings, solver=args.solver, cold_method="nlp")
-    elif args.solver != "default":
-        settings = replace(settings, cold_method=args.solver)
-    ocp = DockingOcp(spec, settings, weights=weights)
+    ocp = DockingOcp(spec, _settings(args), weights=weights)
     plan = ocp.solve(start, pallet)
-    extra: dict = {}
-    if plan.success and not args.no_verify:
-        from docking.verify import simulate_plan
-
-        chk = simulate_plan(plan, ocp.params)
-        extra["simulator_check"] = {
-            "position_error_m": chk.position_error,
-            "heading_error_rad": chk.heading_error,
-            "lateral_error_m": chk.lateral_error}
-        if chk.position_error > 0.01 or chk.heading_error > np.radians(0.2):
-            raise NoSafePlanError(PlanStatus.INACCURATE, (
-                f"the open-loop simulation of the profile misses the engagement pose by "
-                f"{chk.position_error:.3f} m / {np.degrees(chk.heading_error):.2f} deg"))
     if not plan.success:
         raise NoSafePlanError(plan.status, plan.reason)
+    extra = {} if args.no_verify else {"simulator_check": _simulator_check(plan, ocp.params)}
     csv_path, meta_path = write_profile(plan, spec, ocp.params, out, dt=args.dt,
                                         force=args.force, extra=extra)
     msg = (f"planned: T = {plan.T:.2f} s, s = {plan.distance:.2f} m, J = {plan.cost['J']:.4f} "
