@@ -325,3 +325,28 @@ def test_one_geometry_per_tracked_pallet_across_scans():
             track.update(c.design, c.design_var)
     fused = abs(track.mean["column_width_outer"] - truth["column_width_outer"])
     assert track.settled and fused <= max(singles) + 1e-9
+
+
+def test_detect_defaults_to_the_family_and_skips_bad_lines_on_request(tmp_path, capsys):
+    """detect looks for the 1200 x 800 family by default; with --skip-bad a bad line of a
+    .jsonl is reported with its file:line and the other scans are still detected."""
+    import json
+
+    from sim.cli import main
+
+    spec = load_scanner("nanoscan3")
+    X = Pose2(2.5, 0.1, np.radians(6))
+    pal = as_built_pallet(np.random.default_rng(2), "block-1200x800-800", X, worn=False)
+    sc = Scene("t", [pal], [box("wall", 6.0, 0, 0, 0.2, 12, 2)])
+    line = json.dumps(_scan(sc, spec, 0).to_dict())
+    f = tmp_path / "scans.jsonl"
+    f.write_text(line + "\n{not json\n" + line + "\n")
+    assert main(["detect", str(f), "--sensor", "nanoscan3"]) == 2
+    assert f"{f}:2" in capsys.readouterr().err
+    assert main(["detect", str(f), "--sensor", "nanoscan3", "--skip-bad"]) == 0
+    out = capsys.readouterr()
+    docs = [json.loads(s) for s in out.out.splitlines()]
+    assert len(docs) == 2 and f"{f}:2" in out.err
+    for d in docs:
+        assert any(q["pallet"] == "block-1200x800-800" and abs(q["x"] - X.x) < 0.05
+                   for q in d["detections"])

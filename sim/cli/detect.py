@@ -23,11 +23,16 @@ from rlpf.config import FinderConfig
 from rlpf.finder import PalletFinder
 from rlpf.laserscan import read_scans
 
+# real 1200 x 800 pallets are rarely the EPAL drawing (issue #11): look for the family
+DEFAULT_PALLETS = ("block-1200x800-800", "block-1200x800-1200")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scans", help="a scan .json file or a .jsonl file of scans")
-    p.add_argument("--pallet", action="append", help="pallet type-face to look for "
-                   "(repeatable; default epal-800)")
+    p.add_argument("--pallet", action="append", help="pallet family face (e.g. "
+                   "block-1200x800-800: any 1200x800 block pallet from its 800 face, block sizes "
+                   "estimated) or drawing (e.g. epal-800: the EN 13698-1 drawing exactly) to "
+                   f"look for (repeatable; default {' '.join(DEFAULT_PALLETS)})")
     p.add_argument("--sensor", default="s300", help="scanner model (sets the noise model)")
     p.add_argument("--select", default="nearest", choices=["nearest", "head-on", "best-pcp"])
     p.add_argument("--laser-height", type=float, default=FinderConfig.laser_height,
@@ -39,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--png", help="draw the stages of the first scan (the paper's Figs. 3-5; "
                    "with --image also <name>-camera.png, Figs. 10 and 11)")
     p.add_argument("--force", action="store_true", help="overwrite --png")
+    p.add_argument("--skip-bad", action="store_true", help="a .jsonl: skip bad lines (each "
+                   "reported on stderr with its file:line) instead of stopping at the first")
 
 
 def _camera_png(path: str) -> str:
@@ -63,9 +70,12 @@ def run(args: argparse.Namespace) -> int:
         refuse_overwrite(args.png, args.force)
         if image_array is not None:
             refuse_overwrite(_camera_png(args.png), args.force)
-    finder = PalletFinder(args.pallet or ["epal-800"], args.sensor,
+    finder = PalletFinder(args.pallet or list(DEFAULT_PALLETS), args.sensor,
                           FinderConfig(laser_height=args.laser_height), select=args.select)
-    for i, scan in enumerate(read_scans(args.scans)):
+    bad: list = []
+    for i, scan in enumerate(read_scans(args.scans, skip_bad=args.skip_bad, bad=bad)):
+        while bad:
+            print(f"rlpf-dock detect: skipped: {bad.pop(0)}", file=sys.stderr)
         res = finder.find(scan, image=image, camera=camera)
         out = res.to_dict()
         out["timing_ms"] = {k: round(v, 3) for k, v in out["timing_ms"].items()}
@@ -82,4 +92,6 @@ def run(args: argparse.Namespace) -> int:
                 draw_consensus(image_array, camera, res, finder, _camera_png(args.png),
                                scan.points()[0])
                 print(f"wrote {_camera_png(args.png)}", file=sys.stderr)
+    for e in bad:
+        print(f"rlpf-dock detect: skipped: {e}", file=sys.stderr)
     return 0
