@@ -221,15 +221,19 @@ def _silhouette_targets(segs: np.ndarray, X_LP: Pose2, angles: np.ndarray,
             on = np.abs(r_data[k] - rh) < scale
             behind = ~(r_data[k] < rc + 0.05)
         side = np.sign(ph - angles[k])  # +1: beam before the corner (smaller bearing)
-        # the block is on the side where the model's beams hit near the corner's range
-        blk_before = np.isfinite(rh[side > 0]).sum() >= np.isfinite(rh[side < 0]).sum()
+        # the block is on the side where the model's beams hit at about the corner's range
+        with np.errstate(invalid="ignore"):
+            at_corner = np.abs(rh - rc) < 0.1
+        blk_before = at_corner[side > 0].sum() >= at_corner[side < 0].sum()
+        best = None
         for j in range(len(k) - 1):
             a_on, b_on = (j, j + 1) if blk_before else (j + 1, j)
             if on[a_on] and behind[b_on]:
-                out[n] = 0.5 * (angles[k[j]] + angles[k[j + 1]])
-                if abs(out[n] - ph) > 2 * d:
-                    out[n] = np.nan
-                break
+                mid = 0.5 * (angles[k[j]] + angles[k[j + 1]])
+                if best is None or abs(mid - ph) < abs(best - ph):
+                    best = mid
+        if best is not None and abs(best - ph) <= 2 * d:
+            out[n] = best
     return out
 
 
