@@ -50,13 +50,19 @@ Anything that prevents a sound decision -- no image, wrong shape or dtype, a bla
 image or pallet region, a calibration that puts the pallet outside the image -- rejects the
 candidate with that reason: the consensus can only turn an ambiguous laser candidate into an
 accepted one, never by default.
+
+The checks are the gate functions of :data:`GATES`, run in order on a per-candidate
+:class:`CandidateContext`; the first :class:`Rejection` decides, with its typed
+:class:`ConsensusReason` (``ConsensusResult.cause``) beside the text (``reason``).
 """
 
 from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 from pathlib import Path
 
 import cv2
@@ -67,7 +73,45 @@ from models.errors import InvalidImageError
 from models.frames import Pose2
 from models.pallet import PalletModel
 
-ACCEPT, REJECT = "accepted", "rejected"
+
+class ConsensusStatus(StrEnum):
+    """The camera's verdict on a candidate; the values are the strings of the JSON outputs."""
+
+    ACCEPT = "accepted"
+    REJECT = "rejected"
+
+
+ACCEPT, REJECT = ConsensusStatus.ACCEPT, ConsensusStatus.REJECT
+
+
+class ConsensusReason(StrEnum):
+    """Which check decided (typed; ``ConsensusResult.reason`` is the text for people)."""
+
+    NO_IMAGE = "no_image"
+    INVALID_IMAGE = "invalid_image"  # unreadable file, not an array, wrong dtype/shape/size
+    BLACK_IMAGE = "black_image"
+    SATURATED_IMAGE = "saturated_image"
+    NOT_PROJECTABLE = "not_projectable"  # behind the camera or beyond the lens model's field
+    OUTSIDE_IMAGE = "outside_image"  # template + search window not enough inside the image
+    TOO_SMALL = "too_small"  # too few template pixels
+    OCCLUDED = "occluded"  # nearer laser points in front of the template's columns
+    REGION_SATURATED = "region_saturated"
+    NO_CONTRAST = "no_contrast"
+    UNOBSERVABLE = "unobservable"  # too many template pixels between clipped areas
+    TOO_MANY_EDGES = "too_many_edges"
+    NO_MATCH = "no_match"  # best D_chamfer above max_chamfer_px
+    OFF_GATE = "off_gate"  # best match too far from the laser-projected pose
+    NOT_ONE_FACE = "not_one_face"  # entry face unlike one pallet's (face_contrast)
+    YAW_DOUBTFUL = "yaw_doubtful"  # a turned template fits clearly better
+    CONFIRMED = "confirmed"  # accepted
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why a gate stops a candidate: the typed cause and the text of the result's reason."""
+
+    cause: ConsensusReason
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -122,7 +166,7 @@ class CameraLrfPoints:
 class ConsensusResult:
     """The verdict of the camera on one candidate and what it is based on."""
 
-    verdict: str  # ACCEPT or REJECT
+    verdict: ConsensusStatus  # ACCEPT or REJECT
     reason: str
     d_chamfer: float = float("nan")  # px, best eq. (1) score in the window
     d_chamfer_laser: float = float("nan")  # px, score at the laser-projected position
@@ -138,6 +182,7 @@ class ConsensusResult:
     yaw_offset_deg: float = float("nan")  # deg, yaw of the best image fit minus the laser's
     yaw_scores: dict = field(default_factory=dict)  # D (px) per yaw offset (deg)
     bridge_contrast: float | None = None  # worst part of the entry face, see face_contrast()
+    cause: ConsensusReason | None = None  # the deciding check (None: not from consensus())
     # images for the figures (not serialized)
     roi: tuple[int, int, int, int] | None = field(default=None, repr=False)  # u0, v0, w, h
     template: np.ndarray | None = field(default=None, repr=False)  # bool, ROI-sized
@@ -154,7 +199,7 @@ class ConsensusResult:
         def f(x):
             return None if x is None or not np.isfinite(x) else round(float(x), 3)
 
-        return {"verdict": self.verdict, "reason": self.reason,
+        return {"verdict": str(self.verdict), "reason": self.reason,
                 "d_chamfer_px": f(self.d_chamfer), "d_chamfer_laser_px": f(self.d_chamfer_laser),
                 "d_plain_px": f(self.d_plain), "yaw_offset_deg": f(self.yaw_offset_deg),
                 "yaw_scores": self.yaw_scores, "bridge_contrast": f(self.bridge_contrast),
@@ -174,32 +219,41 @@ def check_image(image, camera: CameraSpec, cfg: ConsensusConfig) -> tuple[np.nda
                                                                         str]:
     """(RGB uint8 (H, W, 3) image, "") when ``image`` is usable for the camera, else (None,
     the reason). ``image`` may be an array (RGB or grey) or a path to an image file."""
+    img, rejection = _check_image(image, camera, cfg)
+    return img, "" if rejection is None else rejection.reason
+
+
+def _check_image(image, camera: CameraSpec, cfg: ConsensusConfig
+                 ) -> tuple[np.ndarray | None, Rejection | None]:
+    """:func:`check_image` with the typed cause: (image, None) or (None, the rejection)."""
+    bad = ConsensusReason.INVALID_IMAGE
     if image is None:
-        return None, "no camera image"
+        return None, Rejection(ConsensusReason.NO_IMAGE, "no camera image")
     if isinstance(image, (str, Path)):
         try:
             image = read_image(image)
         except InvalidImageError as e:
-            return None, str(e)
+            return None, Rejection(bad, str(e))
     if not isinstance(image, np.ndarray):
-        return None, f"camera image is a {type(image).__name__}, not an array"
+        return None, Rejection(bad, f"camera image is a {type(image).__name__}, not an array")
     if image.dtype != np.uint8:
-        return None, f"camera image has dtype {image.dtype}, expected uint8"
+        return None, Rejection(bad, f"camera image has dtype {image.dtype}, expected uint8")
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
     if image.ndim != 3 or image.shape[2] not in (3, 4):
-        return None, f"camera image has shape {image.shape}, expected (H, W, 3)"
+        return None, Rejection(bad, f"camera image has shape {image.shape}, expected (H, W, 3)")
     if image.shape[:2] != (camera.height, camera.width):
-        return None, (f"camera image is {image.shape[1]}x{image.shape[0]} but camera "
-                      f"{camera.name} is {camera.width}x{camera.height}")
+        return None, Rejection(bad, f"camera image is {image.shape[1]}x{image.shape[0]} but "
+                               f"camera {camera.name} is {camera.width}x{camera.height}")
     image = image[:, :, :3]
     sub = np.ascontiguousarray(image[::8, ::8])
     hist = cv2.calcHist([sub.reshape(-1, 1)], [0], None, [256], [0, 256]).ravel()
     if float(np.searchsorted(np.cumsum(hist), 0.99 * hist.sum())) < cfg.black_p99:
-        return None, "black camera image (no light or lens covered)"
+        return None, Rejection(ConsensusReason.BLACK_IMAGE,
+                               "black camera image (no light or lens covered)")
     if float(np.mean(channel_min(sub) >= 250)) > cfg.saturated_fraction:
-        return None, "saturated camera image"
-    return image, ""
+        return None, Rejection(ConsensusReason.SATURATED_IMAGE, "saturated camera image")
+    return image, None
 
 
 def channel_min(rgb: np.ndarray) -> np.ndarray:
@@ -726,6 +780,7 @@ class PreparedImage:
     points_L: np.ndarray  # (n, 2) scan points in L, beam order
     points: CameraLrfPoints | None
     lrf: dict
+    cause: ConsensusReason | None = None  # typed ``why`` (None: the image is usable)
 
 
 def prepare_image(image, camera: CameraSpec | str, points_L: np.ndarray | None = None,
@@ -734,7 +789,7 @@ def prepare_image(image, camera: CameraSpec | str, points_L: np.ndarray | None =
     (pass the result to :func:`consensus` as its ``image``)."""
     cfg = cfg or ConsensusConfig()
     cam = as_camera(camera)
-    img, why = check_image(image, cam, cfg)
+    img, rejection = _check_image(image, cam, cfg)
     p_L = np.asarray(points_L, dtype=float).reshape(-1, 2) if points_L is not None else (
         np.zeros((0, 2)))
     pts, lrf = None, {}
@@ -749,7 +804,340 @@ def prepare_image(image, camera: CameraSpec | str, points_L: np.ndarray | None =
         pts = CameraLrfPoints(uv, in_fov, in_fov & visible)
         lrf = {"total": int(len(p_L)), "in_fov": int(in_fov.sum()),
                "visible": int(pts.visible.sum())}
-    return PreparedImage(cam, img, why, p_L, pts, lrf)
+    if rejection is None:
+        return PreparedImage(cam, img, "", p_L, pts, lrf)
+    return PreparedImage(cam, img, rejection.reason, p_L, pts, lrf, rejection.cause)
+
+
+@dataclass
+class CandidateView:
+    """One candidate projected into the image (px, OpenCV image coordinates)."""
+
+    variants: list  # per pose (the laser's, then each of cfg.yaw_offsets_deg): the visible
+    #   faces [(label, uv polygon (m, 2))] far to near, or None if one cannot be projected
+    laser_uv: tuple[float, float]  # the pallet frame's origin
+    parts_uv: np.ndarray  # (k, 16, 2) the entry-face parts of face_parts_P, blocks first
+    parts_ok: bool  # there are parts and every vertex of them projects
+    bbox: tuple | None  # u0, v0, u1, v1: integer box around the laser-pose template (None
+    #   when it cannot be projected)
+
+
+def project_candidate(cam: CameraSpec, model: PalletModel, X_LP: Pose2, laser_height: float,
+                      cfg: ConsensusConfig) -> CandidateView:
+    """One projection of everything (a single ``cam.project`` call): the pallet frame's
+    origin, the template's faces at the laser pose ``X_LP`` (in L; scan plane ``laser_height``
+    m above the floor) and at the yaw check's offsets, and the parts of the entry face."""
+    poses = [X_LP] + [Pose2(X_LP.x, X_LP.y, X_LP.yaw + np.radians(d))
+                      for d in cfg.yaw_offsets_deg]
+    faces = [visible_faces_L(cam, model, X, laser_height) for X in poses]
+    rect_P = _face_part_polygons_P(model, laser_height)
+    chunks = [P_to_L(np.zeros(3), X_LP, laser_height), P_to_L(rect_P.reshape(-1, 3), X_LP,
+                                                              laser_height)]
+    chunks += [f[1].reshape(-1, 3) for f in faces]
+    uv_all, ok_all = cam.project(np.concatenate(chunks))
+    sizes = np.cumsum([0] + [len(q) for q in chunks])
+    cut = [(uv_all[a:b], ok_all[a:b]) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+    variants = [_split_polygons(f[0], uv, ok, f[1].shape[1] if len(f[0]) else 0)
+                for f, (uv, ok) in zip(faces, cut[2:], strict=True)]
+    bbox = None
+    if variants[0] is not None:
+        allp = np.concatenate([uv for _, uv in variants[0]])
+        bu0, bv0 = np.floor(allp.min(axis=0)).astype(int) - 1
+        bu1, bv1 = np.ceil(allp.max(axis=0)).astype(int) + 2
+        bbox = (bu0, bv0, bu1, bv1)
+    o_uv = cut[0][0]
+    return CandidateView(variants, (float(o_uv[0, 0]), float(o_uv[0, 1])),
+                         cut[1][0].reshape(len(rect_P), 16, 2),
+                         bool(len(rect_P)) and bool(cut[1][1].all()), bbox)
+
+
+@dataclass
+class TemplateMatch:
+    """The best translation of the template in the search window (px, ROI coordinates)."""
+
+    dts: list[np.ndarray]  # the oriented chamfer DTs of the ROI's edges (one if plain)
+    in_box: np.ndarray  # bool, ROI-sized: the template's box shrunk to keep +-r in the ROI
+    du: int  # shift of the best match from the laser-projected pose
+    dv: int
+
+
+@dataclass
+class CandidateContext:
+    """One candidate on its way through the gates: its inputs, the result so far (``res``,
+    what a rejection returns) and what earlier gates computed for later ones."""
+
+    cam: CameraSpec
+    model: PalletModel
+    X_LP: Pose2  # candidate pose in L
+    laser_height: float  # m, scan plane above the floor
+    cfg: ConsensusConfig
+    prep: PreparedImage
+    keep_images: bool
+    res: ConsensusResult
+    view: CandidateView | None = None  # gate_projection
+    roi: tuple[int, int, int, int] | None = None  # u0, v0, w, h px; gate_template_size
+    labels: np.ndarray | None = None  # int32 ROI-sized face labels at the laser pose
+    tpl: np.ndarray | None = None  # bool ROI-sized template (observable pixels only)
+    crop: np.ndarray | None = None  # RGB uint8 ROI of the image; gate_region_saturated
+    clipped: np.ndarray | None = None  # bool ROI-sized, saturated in every channel
+    blind: np.ndarray | None = None  # bool ROI-sized, between clipped areas; gate_observable
+    match: TemplateMatch | None = None  # match_template
+
+
+Gate = Callable[[CandidateContext], Rejection | None]
+
+
+def gate_image(ctx: CandidateContext) -> Rejection | None:
+    """The image is usable (checked once per image by :func:`prepare_image`)."""
+    if ctx.prep.image is None:
+        return Rejection(ctx.prep.cause or ConsensusReason.INVALID_IMAGE, ctx.prep.why)
+    return None
+
+
+def gate_projection(ctx: CandidateContext) -> Rejection | None:
+    """Projects the candidate (:func:`project_candidate`); rejects it when its laser-pose
+    template cannot be projected (behind the camera or beyond the lens model's field)."""
+    ctx.view = project_candidate(ctx.cam, ctx.model, ctx.X_LP, ctx.laser_height, ctx.cfg)
+    if ctx.view.variants[0] is None:
+        return Rejection(ConsensusReason.NOT_PROJECTABLE,
+                         "pallet outside the camera image with this calibration (behind the "
+                         "camera or beyond the lens model's field)")
+    ctx.res.laser_uv = ctx.view.laser_uv
+    return None
+
+
+def gate_in_image(ctx: CandidateContext) -> Rejection | None:
+    """In-FOV: at least ``min_in_image`` of the template's box grown by the search window
+    (``search_radius_px``) lies in the image."""
+    r = int(ctx.cfg.search_radius_px)
+    bu0, bv0, bu1, bv1 = ctx.view.bbox
+    iu0, iv0 = max(bu0 - r, 0), max(bv0 - r, 0)
+    iu1, iv1 = min(bu1 + r, ctx.cam.width), min(bv1 + r, ctx.cam.height)
+    inside = max(iu1 - iu0, 0) * max(iv1 - iv0, 0) / ((bu1 - bu0 + 2 * r) * (bv1 - bv0 + 2 * r))
+    if inside < ctx.cfg.min_in_image:
+        where = "outside" if inside <= 0 else f"only {100 * inside:.0f}% inside"
+        return Rejection(ConsensusReason.OUTSIDE_IMAGE,
+                         f"pallet {where} the camera image with this calibration")
+    return None
+
+
+def gate_template_size(ctx: CandidateContext) -> Rejection | None:
+    """Rasterizes the laser-pose template in the region of interest (its box grown by the
+    window and ``roi_margin_px``, clipped to the image); rejects a template of fewer than
+    ``min_template_px`` pixels or a box under 4x that area (px^2)."""
+    cfg, cam = ctx.cfg, ctx.cam
+    pad = int(cfg.search_radius_px) + cfg.roi_margin_px
+    bu0, bv0, bu1, bv1 = ctx.view.bbox
+    u0, v0 = max(bu0 - pad, 0), max(bv0 - pad, 0)
+    u1, v1 = min(bu1 + pad, cam.width), min(bv1 + pad, cam.height)
+    ctx.roi = (int(u0), int(v0), int(u1 - u0), int(v1 - v0))
+    ctx.labels = rasterize_labels(ctx.view.variants[0], ctx.roi)
+    ctx.tpl = template_from_labels(ctx.labels)
+    n_tpl = ctx.res.n_template = int(ctx.tpl.sum())
+    box_area = max((bu1 - bu0) * (bv1 - bv0), 1)
+    if n_tpl < cfg.min_template_px or box_area < 4 * cfg.min_template_px:
+        return Rejection(ConsensusReason.TOO_SMALL,
+                         f"pallet too small in the image ({n_tpl} template px)")
+    return None
+
+
+def gate_occlusion(ctx: CandidateContext) -> Rejection | None:
+    """Rejects a pallet whose template columns are more than ``max_occluded`` behind objects
+    that the laser sees nearer to the camera (:func:`occluded_columns`)."""
+    pts = ctx.prep.points
+    if pts is None:
+        return None
+    hidden = occluded_columns(ctx.cam, pts, ctx.prep.points_L, ctx.tpl, ctx.roi, ctx.X_LP,
+                              ctx.laser_height)
+    if hidden > ctx.cfg.max_occluded:
+        return Rejection(ConsensusReason.OCCLUDED,
+                         f"pallet hidden in the image: {100 * hidden:.0f}% of its columns are "
+                         "behind nearer objects seen by the laser")
+    return None
+
+
+def gate_region_saturated(ctx: CandidateContext) -> Rejection | None:
+    """Crops the region of interest; rejects it when more than ``roi_saturated_fraction`` of
+    its pixels are clipped (>= 250 DN in every channel)."""
+    u0, v0, w, h = ctx.roi
+    ctx.crop = ctx.prep.image[v0:v0 + h, u0:u0 + w]
+    ctx.clipped = channel_min(ctx.crop) >= 250
+    sat = float(np.mean(ctx.clipped))
+    if sat > ctx.cfg.roi_saturated_fraction:
+        return Rejection(ConsensusReason.REGION_SATURATED,
+                         f"pallet region saturated ({100 * sat:.0f}% of its pixels)")
+    return None
+
+
+def gate_region_contrast(ctx: CandidateContext) -> Rejection | None:
+    """Rejects a region whose best channel spans less than ``min_roi_contrast`` DN (1st to
+    99th percentile)."""
+    lo, hi = _percentiles(ctx.crop, (1.0, 99.0))
+    contrast = float(np.max(hi - lo))
+    if contrast < ctx.cfg.min_roi_contrast:
+        return Rejection(ConsensusReason.NO_CONTRAST,
+                         f"no contrast in the pallet region ({contrast:.0f} DN): too dark")
+    return None
+
+
+def gate_observable(ctx: CandidateContext) -> Rejection | None:
+    """Leaves out the template pixels between clipped areas (5x5 erosion of the clipped
+    mask), whose edge cannot be seen whatever is there; rejects when fewer than
+    ``min_observable`` of the template remain."""
+    if not ctx.clipped.any():
+        return None
+    blind = cv2.erode(ctx.clipped.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    if not blind.any():
+        return None
+    seen = ctx.tpl & ~blind
+    frac = float(seen.sum()) / max(ctx.res.n_template, 1)
+    if frac < ctx.cfg.min_observable:
+        return Rejection(ConsensusReason.UNOBSERVABLE,
+                         f"pallet region saturated: only {100 * frac:.0f}% of the pallet's "
+                         "edges can be seen")
+    ctx.tpl, ctx.blind = seen, blind
+    return None
+
+
+def match_template(ctx: CandidateContext) -> Rejection | None:
+    """Never rejects: adaptive Canny edges of the region (:func:`edge_image`), the oriented
+    chamfer score (eq. 1, px) of every shift in the +-``search_radius_px`` window, the best
+    shift, and the result's match figures (D at best and at the laser pose, distance, plain
+    D, edge fraction, Canny thresholds; the ROI images with ``keep_images``)."""
+    cfg, res, tpl = ctx.cfg, ctx.res, ctx.tpl
+    r = int(cfg.search_radius_px)
+    edges, theta, thr = edge_image(ctx.crop, cfg)
+    # the template's box in ROI coordinates, shrunk so that box +- r stays in the ROI
+    bu0, bv0, bu1, bv1 = ctx.view.bbox
+    u0, v0, w, h = ctx.roi
+    tb_u0, tb_v0 = max(bu0 - u0, r), max(bv0 - v0, r)
+    tb_u1, tb_v1 = min(bu1 - u0, w - r), min(bv1 - v0, h - r)
+    box = (tb_u0, tb_v0, tb_u1 - tb_u0, tb_v1 - tb_v0)
+    n_bins = max(int(cfg.orientation_bins), 1)
+    dts = oriented_dts(edges, theta, cfg) if n_bins > 1 else [chamfer_dt(edges, cfg)]
+    dt = plain_dt(dts) if n_bins > 1 else dts[0]
+    smap = oriented_chamfer_map(dts, split_by_orientation(tpl, n_bins) if n_bins > 1 else [tpl],
+                                box, r)
+    dv, du = np.unravel_index(int(np.argmin(smap)), smap.shape)
+    du, dv = int(du) - r, int(dv) - r
+    in_box = np.zeros(tpl.shape, bool)
+    in_box[box[1]:box[1] + box[3], box[0]:box[0] + box[2]] = True
+    ctx.match = TemplateMatch(dts, in_box, du, dv)
+    res.d_chamfer, res.d_chamfer_laser = float(smap[dv + r, du + r]), float(smap[r, r])
+    res.distance_px = float(np.hypot(du, dv))
+    res.match_uv = (res.laser_uv[0] + du, res.laser_uv[1] + dv)
+    res.edge_fraction = float(np.count_nonzero(edges)) / edges.size
+    res.canny = thr
+    res.d_plain = chamfer_score(dt, tpl & in_box, du, dv)
+    if ctx.keep_images:
+        res.roi, res.template, res.edges, res.dt, res.score_map = ctx.roi, tpl, edges, dt, smap
+    return None
+
+
+def gate_edge_fraction(ctx: CandidateContext) -> Rejection | None:
+    """Rejects a region with more than ``max_edge_fraction`` edge pixels (cannot be judged)."""
+    efrac, cfg = ctx.res.edge_fraction, ctx.cfg
+    if efrac > cfg.max_edge_fraction:
+        return Rejection(ConsensusReason.TOO_MANY_EDGES,
+                         f"{100 * efrac:.0f}% of the pallet region are edges (> "
+                         f"{100 * cfg.max_edge_fraction:.0f}%): cannot be judged")
+    return None
+
+
+def gate_chamfer(ctx: CandidateContext) -> Rejection | None:
+    """Chamfer match: the best D in the window (px) is at most ``max_chamfer_px``."""
+    best, cfg = ctx.res.d_chamfer, ctx.cfg
+    if best > cfg.max_chamfer_px:
+        return Rejection(ConsensusReason.NO_MATCH,
+                         f"image edges do not match the pallet template: D_chamfer {best:.2f} "
+                         f"px > {cfg.max_chamfer_px:.2f}")
+    return None
+
+
+def gate_proximity(ctx: CandidateContext) -> Rejection | None:
+    """The paper's proximity gate (Fig. 11): the best match lies within ``gate_px`` px of the
+    laser-projected pose."""
+    dist, cfg = ctx.res.distance_px, ctx.cfg
+    if dist > cfg.gate_px:
+        return Rejection(ConsensusReason.OFF_GATE,
+                         f"image match {dist:.1f} px from the laser pose (gate "
+                         f"{cfg.gate_px:.1f} px)")
+    return None
+
+
+def gate_face_contrast(ctx: CandidateContext) -> Rejection | None:
+    """The entry face, where the image match puts it, looks like one pallet's: its worst part
+    (:func:`face_contrast`) is at most ``max_bridge_contrast`` unlike the front blocks. Not
+    judged when the parts cannot be projected."""
+    view, m, cfg = ctx.view, ctx.match, ctx.cfg
+    if not view.parts_ok:
+        return None
+    blocks_P, bridges_P = face_parts_P(ctx.model, ctx.laser_height)
+    parts = [[view.parts_uv[k]] for k in range(len(blocks_P))]
+    k = len(blocks_P)
+    for br in bridges_P:
+        parts.append([view.parts_uv[k + j] for j in range(len(br))])
+        k += len(br)
+    front = np.roll(ctx.labels == _front_label(ctx.model), (m.dv, m.du), axis=(0, 1))
+    fc, part = face_contrast(ctx.crop, front, parts, len(blocks_P),
+                             (ctx.roi[0] - m.du, ctx.roi[1] - m.dv))
+    ctx.res.bridge_contrast = fc
+    if fc is not None and fc > cfg.max_bridge_contrast:
+        return Rejection(ConsensusReason.NOT_ONE_FACE,
+                         f"{100 * fc:.0f}% of {part} does not look like the front blocks (> "
+                         f"{100 * cfg.max_bridge_contrast:.0f}%): not one pallet's entry face")
+    return None
+
+
+def yaw_scores(ctx: CandidateContext) -> tuple[list[float], list[float]]:
+    """The yaw offsets (deg; 0 first) and their best D (px): the template turned by each of
+    ``yaw_offsets_deg``, translations re-searched +-3 px around the best match. Offsets whose
+    template cannot be projected or has fewer than ``min_template_px`` pixels are skipped."""
+    cfg, m = ctx.cfg, ctx.match
+    r, rr = int(cfg.search_radius_px), 3
+    n_bins = max(int(cfg.orientation_bins), 1)
+    sparse = SparseChamfer(m.dts, r + rr + 1, float(cfg.truncate_px))
+    offs, ds = [0.0], [ctx.res.d_chamfer]
+    for d, pp in zip(cfg.yaw_offsets_deg, ctx.view.variants[1:], strict=True):
+        if pp is None:
+            continue
+        t = template_from_labels(rasterize_labels(pp, ctx.roi)) & m.in_box
+        if ctx.blind is not None:
+            t &= ~ctx.blind
+        if t.sum() < cfg.min_template_px:
+            continue
+        vv, uu = np.nonzero(t)
+        bins = (orientation_bins(template_orientation(t)[vv, uu], n_bins) if n_bins > 1
+                else np.zeros(len(vv), np.int64))
+        offs.append(float(d))
+        ds.append(float(np.min(sparse.scores(bins, vv, uu, (m.du, m.dv), rr))))
+    return offs, ds
+
+
+def gate_yaw(ctx: CandidateContext) -> Rejection | None:
+    """The laser's yaw, seen by the camera: rejects when a turned template (:func:`yaw_scores`)
+    fits better than the laser's yaw by a relative gain of at least ``yaw_min_gain``. Sets the
+    result's yaw scores and its parabola-refined yaw offset (deg)."""
+    offs, ds = yaw_scores(ctx)
+    res, best = ctx.res, ctx.res.d_chamfer
+    res.yaw_scores = {f"{o:+.1f}": round(v, 3) for o, v in zip(offs, ds, strict=True)}
+    res.yaw_offset_deg = _parabola_min(np.array(offs), np.array(ds))
+    k = int(np.argmin(ds))
+    gain = (best - ds[k]) / max(best, 1e-9)
+    if offs[k] != 0.0 and gain >= ctx.cfg.yaw_min_gain:
+        return Rejection(ConsensusReason.YAW_DOUBTFUL,
+                         f"the image fits the pallet turned by {offs[k]:+.1f} deg better than "
+                         f"at the laser's yaw (D {ds[k]:.2f} vs {best:.2f} px): laser yaw "
+                         "doubtful")
+    return None
+
+
+# the checks of one candidate, in order; the first rejection decides (match_template only
+# computes what the gates after it read)
+GATES: tuple[Gate, ...] = (
+    gate_image, gate_projection, gate_in_image, gate_template_size, gate_occlusion,
+    gate_region_saturated, gate_region_contrast, gate_observable, match_template,
+    gate_edge_fraction, gate_chamfer, gate_proximity, gate_face_contrast, gate_yaw)
 
 
 def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
@@ -761,187 +1149,28 @@ def consensus(image, camera: CameraSpec | str, model: PalletModel, X_LP: Pose2,
     :class:`PreparedImage` of this camera and scan) taken by ``camera`` (its X_LC is the
     LRF-camera calibration). ``points_L`` (n, 2): the scan points in beam order, for the
     camera-LRF image (ignored with a PreparedImage). ``keep_images``: keep the ROI images for
-    the figures."""
+    the figures. The candidate goes through :data:`GATES` in order; the first rejection
+    decides, and passing them all accepts it."""
     t0 = time.perf_counter()
     cfg = cfg or ConsensusConfig()
     cam = as_camera(camera)
-
-    def done(res: ConsensusResult) -> ConsensusResult:
-        res.time_ms = 1e3 * (time.perf_counter() - t0)
-        return res
-
     prep = image if isinstance(image, PreparedImage) and image.camera is cam else (
         prepare_image(image.image if isinstance(image, PreparedImage) else image, cam,
                       points_L, cfg))
-    img, pts, lrf, p_L = prep.image, prep.points, prep.lrf, prep.points_L
-    if img is None:
-        return done(ConsensusResult(REJECT, prep.why, lrf=lrf, points=pts))
-    # one projection of everything: the pallet frame's origin, the faces of the template at
-    # the laser's yaw and at the yaw offsets of the yaw check, and the parts of the entry face
-    poses = [X_LP] + [Pose2(X_LP.x, X_LP.y, X_LP.yaw + np.radians(d))
-                      for d in cfg.yaw_offsets_deg]
-    faces = [visible_faces_L(cam, model, X, laser_height) for X in poses]
-    blocks_P, bridges_P = face_parts_P(model, laser_height)
-    rects = list(blocks_P) + [r for br in bridges_P for r in br]
-    rect_P = _face_part_polygons_P(model, laser_height)
-    chunks = [P_to_L(np.zeros(3), X_LP, laser_height), P_to_L(rect_P.reshape(-1, 3), X_LP,
-                                                              laser_height)]
-    chunks += [f[1].reshape(-1, 3) for f in faces]
-    uv_all, ok_all = cam.project(np.concatenate(chunks))
-    sizes = np.cumsum([0] + [len(q) for q in chunks])
-    cut = [(uv_all[a:b], ok_all[a:b]) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
-    # template at the laser pose
-    variants = [_split_polygons(f[0], uv, ok, f[1].shape[1] if len(f[0]) else 0)
-                for f, (uv, ok) in zip(faces, cut[2:], strict=True)]
-    polys = variants[0]
-    if polys is None:
-        return done(ConsensusResult(REJECT, "pallet outside the camera image with this "
-                                    "calibration (behind the camera or beyond the lens "
-                                    "model's field)", lrf=lrf, points=pts))
-    allp = np.concatenate([uv for _, uv in polys])
-    o_uv = cut[0][0]
-    laser_uv = (float(o_uv[0, 0]), float(o_uv[0, 1]))
-    r = int(cfg.search_radius_px)
-    pad = r + cfg.roi_margin_px
-    bu0, bv0 = np.floor(allp.min(axis=0)).astype(int) - 1
-    bu1, bv1 = np.ceil(allp.max(axis=0)).astype(int) + 2
-    box_area = max((bu1 - bu0) * (bv1 - bv0), 1)
-    iu0, iv0 = max(bu0 - r, 0), max(bv0 - r, 0)
-    iu1, iv1 = min(bu1 + r, cam.width), min(bv1 + r, cam.height)
-    inside = max(iu1 - iu0, 0) * max(iv1 - iv0, 0) / ((bu1 - bu0 + 2 * r) * (bv1 - bv0 + 2 * r))
-    if inside < cfg.min_in_image:
-        where = "outside" if inside <= 0 else f"only {100 * inside:.0f}% inside"
-        return done(ConsensusResult(REJECT, f"pallet {where} the camera image with this "
-                                    "calibration", laser_uv=laser_uv, lrf=lrf, points=pts))
-    # region of interest (clipped to the image) and the template in it
-    u0, v0 = max(bu0 - pad, 0), max(bv0 - pad, 0)
-    u1, v1 = min(bu1 + pad, cam.width), min(bv1 + pad, cam.height)
-    roi = (int(u0), int(v0), int(u1 - u0), int(v1 - v0))
-    lab = rasterize_labels(polys, roi)
-    tpl = template_from_labels(lab)
-    n_tpl = int(tpl.sum())
-    if n_tpl < cfg.min_template_px or box_area < 4 * cfg.min_template_px:
-        return done(ConsensusResult(REJECT, f"pallet too small in the image ({n_tpl} template "
-                                    "px)", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf,
-                                    points=pts))
-    if pts is not None:  # a nearer object that the laser sees in front of the pallet
-        hidden = occluded_columns(cam, pts, p_L, tpl, roi, X_LP, laser_height)
-        if hidden > cfg.max_occluded:
-            return done(ConsensusResult(
-                REJECT, f"pallet hidden in the image: {100 * hidden:.0f}% of its columns are "
-                "behind nearer objects seen by the laser", laser_uv=laser_uv,
-                n_template=n_tpl, lrf=lrf, points=pts))
-    crop = img[v0:v1, u0:u1]
-    # saturated pixels: an edge between two clipped areas cannot be seen, whatever is there
-    clipped = channel_min(crop) >= 250
-    sat = float(np.mean(clipped))
-    if sat > cfg.roi_saturated_fraction:
-        return done(ConsensusResult(REJECT, f"pallet region saturated ({100 * sat:.0f}% of its "
-                                    "pixels)", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf,
-                                    points=pts))
-    lo, hi = _percentiles(crop, (1.0, 99.0))
-    contrast = float(np.max(hi - lo))
-    if contrast < cfg.min_roi_contrast:
-        return done(ConsensusResult(REJECT, f"no contrast in the pallet region ({contrast:.0f} "
-                                    "DN): too dark", laser_uv=laser_uv, n_template=n_tpl,
-                                    lrf=lrf, points=pts))
-    edges, theta, thr = edge_image(crop, cfg)
-    efrac = float(np.count_nonzero(edges)) / edges.size
-    blind = None
-    if sat > 0:
-        blind = cv2.erode(clipped.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        if blind.any():
-            seen = tpl & ~blind
-            frac = float(seen.sum()) / max(n_tpl, 1)
-            if frac < cfg.min_observable:
-                return done(ConsensusResult(
-                    REJECT, f"pallet region saturated: only {100 * frac:.0f}% of the pallet's "
-                    "edges can be seen", laser_uv=laser_uv, n_template=n_tpl, lrf=lrf,
-                    points=pts))
-            tpl = seen
-        else:
-            blind = None
-    # the template's box in ROI coordinates, shrunk so that box +- r stays in the ROI
-    tb_u0, tb_v0 = max(bu0 - u0, r), max(bv0 - v0, r)
-    tb_u1, tb_v1 = min(bu1 - u0, roi[2] - r), min(bv1 - v0, roi[3] - r)
-    box = (tb_u0, tb_v0, tb_u1 - tb_u0, tb_v1 - tb_v0)
-    n_bins = max(int(cfg.orientation_bins), 1)
-    dts = oriented_dts(edges, theta, cfg) if n_bins > 1 else [chamfer_dt(edges, cfg)]
-    dt = plain_dt(dts) if n_bins > 1 else dts[0]
-    smap = oriented_chamfer_map(dts, split_by_orientation(tpl, n_bins) if n_bins > 1 else [tpl],
-                                box, r)
-    dv, du = np.unravel_index(int(np.argmin(smap)), smap.shape)
-    du, dv = int(du) - r, int(dv) - r
-    best = float(smap[dv + r, du + r])
-    at_laser = float(smap[r, r])
-    dist = float(np.hypot(du, dv))
-    res = ConsensusResult(REJECT, "", best, at_laser, dist, laser_uv,
-                          (laser_uv[0] + du, laser_uv[1] + dv), n_tpl, efrac, thr, lrf)
-    in_box = np.zeros(tpl.shape, bool)
-    in_box[box[1]:box[1] + box[3], box[0]:box[0] + box[2]] = True
-    res.d_plain = chamfer_score(dt, tpl & in_box, du, dv)
-    if keep_images:
-        res.roi, res.template, res.edges, res.dt, res.score_map = roi, tpl, edges, dt, smap
-    res.points = pts
-    if efrac > cfg.max_edge_fraction:
-        res.reason = (f"{100 * efrac:.0f}% of the pallet region are edges (> "
-                      f"{100 * cfg.max_edge_fraction:.0f}%): cannot be judged")
-        return done(res)
-    if best > cfg.max_chamfer_px:
-        res.reason = (f"image edges do not match the pallet template: D_chamfer {best:.2f} px "
-                      f"> {cfg.max_chamfer_px:.2f}")
-        return done(res)
-    if dist > cfg.gate_px:
-        res.reason = (f"image match {dist:.1f} px from the laser pose (gate "
-                      f"{cfg.gate_px:.1f} px)")
-        return done(res)
-    # the entry face, where the image match put it: blocks and boards of one material
-    m = 4 * 4  # points per projected rectangle
-    rect_uv = cut[1][0].reshape(len(rects), m, 2) if rects else np.zeros((0, m, 2))
-    if rects and cut[1][1].all():
-        parts = [[rect_uv[k]] for k in range(len(blocks_P))]
-        k = len(blocks_P)
-        for br in bridges_P:
-            parts.append([rect_uv[k + j] for j in range(len(br))])
-            k += len(br)
-        front = np.roll(lab == _front_label(model), (dv, du), axis=(0, 1))
-        fc, part = face_contrast(crop, front, parts, len(blocks_P), (u0 - du, v0 - dv))
-        res.bridge_contrast = fc
-        if fc is not None and fc > cfg.max_bridge_contrast:
-            res.reason = (f"{100 * fc:.0f}% of {part} does not look like the front blocks (> "
-                          f"{100 * cfg.max_bridge_contrast:.0f}%): not one pallet's entry face")
-            return done(res)
-    # the laser's yaw, seen by the camera: the template turned by a few degrees each way,
-    # translations re-searched around the best match
-    rr = 3
-    sparse = SparseChamfer(dts, r + rr + 1, float(cfg.truncate_px))
-    offs, ds = [0.0], [best]
-    for d, pp in zip(cfg.yaw_offsets_deg, variants[1:], strict=True):
-        if pp is None:
-            continue
-        t = template_from_labels(rasterize_labels(pp, roi)) & in_box
-        if blind is not None:
-            t &= ~blind
-        if t.sum() < cfg.min_template_px:
-            continue
-        vv, uu = np.nonzero(t)
-        bins = (orientation_bins(template_orientation(t)[vv, uu], n_bins) if n_bins > 1
-                else np.zeros(len(vv), np.int64))
-        offs.append(float(d))
-        ds.append(float(np.min(sparse.scores(bins, vv, uu, (du, dv), rr))))
-    res.yaw_scores = {f"{o:+.1f}": round(v, 3) for o, v in zip(offs, ds, strict=True)}
-    res.yaw_offset_deg = _parabola_min(np.array(offs), np.array(ds))
-    k = int(np.argmin(ds))
-    gain = (best - ds[k]) / max(best, 1e-9)
-    if offs[k] != 0.0 and gain >= cfg.yaw_min_gain:
-        res.reason = (f"the image fits the pallet turned by {offs[k]:+.1f} deg better than at "
-                      f"the laser's yaw (D {ds[k]:.2f} vs {best:.2f} px): laser yaw doubtful")
-        return done(res)
-    res.verdict = ACCEPT
-    res.reason = (f"camera confirms: D_chamfer {best:.2f} px <= {cfg.max_chamfer_px:.2f}, "
-                  f"{dist:.1f} px from the laser pose (gate {cfg.gate_px:.1f}), yaw "
-                  f"{res.yaw_offset_deg:+.1f} deg")
-    return done(res)
+    res = ConsensusResult(REJECT, "", lrf=prep.lrf, points=prep.points)
+    ctx = CandidateContext(cam, model, X_LP, laser_height, cfg, prep, keep_images, res)
+    for gate in GATES:
+        rejection = gate(ctx)
+        if rejection is not None:
+            res.cause, res.reason = rejection.cause, rejection.reason
+            break
+    else:
+        res.verdict, res.cause = ACCEPT, ConsensusReason.CONFIRMED
+        res.reason = (f"camera confirms: D_chamfer {res.d_chamfer:.2f} px <= "
+                      f"{cfg.max_chamfer_px:.2f}, {res.distance_px:.1f} px from the laser pose "
+                      f"(gate {cfg.gate_px:.1f}), yaw {res.yaw_offset_deg:+.1f} deg")
+    res.time_ms = 1e3 * (time.perf_counter() - t0)
+    return res
 
 
 def _parabola_min(x: np.ndarray, y: np.ndarray) -> float:
