@@ -25,31 +25,15 @@ def cast_rays(
     Returns the distance to the first hit (m; inf where nothing is hit within max_range) and
     the index of the segment hit (NO_HIT where none).
     """
-    theta = np.asarray(theta_A, dtype=float).ravel()
-    n = theta.size
-    segs = np.asarray(segments_A, dtype=float).reshape(-1, 2, 2)
-    if segs.shape[0] == 0 or n == 0:
-        return np.full(n, np.inf), np.full(n, NO_HIT, dtype=int)
-    d = np.stack([np.cos(theta), np.sin(theta)], axis=1)  # (n, 2)
-    a = segs[:, 0, :] - np.asarray(p_AO, dtype=float)  # (m, 2), segment start relative to O
-    e = segs[:, 1, :] - segs[:, 0, :]  # (m, 2)
-    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # cross(d, e)
-    ax_e = a[:, 0] * e[:, 1] - a[:, 1] * e[:, 0]  # cross(a, e), (m,)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = ax_e[None, :] / denom
-        u = (a[None, :, 0] * d[:, None, 1] - a[None, :, 1] * d[:, None, 0]) / denom
-    valid = (np.abs(denom) > 1e-12) & (u >= 0.0) & (u <= 1.0) & (t > 1e-9) & (t <= max_range)
-    t = np.where(valid, t, np.inf)
-    idx = np.argmin(t, axis=1)
-    r = t[np.arange(n), idx]
-    hit = np.where(np.isfinite(r), idx, NO_HIT)
-    return r, hit
+    n = np.asarray(theta_A).size
+    return cast_rays_between(p_AO, theta_A, segments_A, np.zeros(n), np.full(n, max_range))
 
 
 def cast_rays_between(p_AO: np.ndarray, theta_A: np.ndarray, segments_A: np.ndarray,
                       r_min: np.ndarray, r_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Like :func:`cast_rays`, but the hit of ray i must lie in [r_min[i], r_max[i]] (m): the
-    first surface the ray meets within that interval of its range."""
+    """Cast rays from p_AO at angles theta_A (rad, in A) against segments (m, 2, 2): the
+    distance to the first surface ray i meets within [r_min[i], r_max[i]] of its range (m; inf
+    where none; a hit must be farther than 1 nm) and the index of the segment hit (NO_HIT)."""
     theta = np.asarray(theta_A, dtype=float).ravel()
     segs = np.asarray(segments_A, dtype=float).reshape(-1, 2, 2)
     if segs.shape[0] == 0 or theta.size == 0:
