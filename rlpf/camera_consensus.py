@@ -104,6 +104,8 @@ class ConsensusReason(StrEnum):
     NOT_ONE_FACE = "not_one_face"  # entry face unlike one pallet's (face_contrast)
     YAW_DOUBTFUL = "yaw_doubtful"  # a turned template fits clearly better
     CONFIRMED = "confirmed"  # accepted
+    NO_CALIBRATION = "no_calibration"  # an image without the camera model / X_LC (finder)
+    FAILED = "failed"  # the consensus raised: any failure rejects (finder)
 
 
 @dataclass(frozen=True)

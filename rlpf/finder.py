@@ -757,8 +757,9 @@ class PalletFinder:
             c.reason += "; no camera image given, not accepted"
             return
         if ctx.camera is None:
-            res = camera_consensus.ConsensusResult(camera_consensus.REJECT,
-                                                   "no camera calibration for the image")
+            res = camera_consensus.ConsensusResult(
+                camera_consensus.REJECT, "no camera calibration for the image",
+                cause=camera_consensus.ConsensusReason.NO_CALIBRATION)
         else:
             try:
                 cfg = self.config.consensus
@@ -770,7 +771,8 @@ class PalletFinder:
                     self.config.laser_height, ctx.points, cfg)
             except Exception as e:  # noqa: BLE001 -- safety: any failure rejects
                 res = camera_consensus.ConsensusResult(
-                    camera_consensus.REJECT, f"camera consensus failed: {type(e).__name__}: {e}")
+                    camera_consensus.REJECT, f"camera consensus failed: {type(e).__name__}: {e}",
+                    cause=camera_consensus.ConsensusReason.FAILED)
         c.camera = res.to_dict()
         c.status = ACCEPTED if res.accepted else REJECTED
         c.reason += f"; camera: {res.reason}"
