@@ -351,9 +351,10 @@ def test_controller_stops_when_too_uncertain_to_enter(spec, params):
 
 
 def test_controller_discards_a_solve_over_budget(spec, params):
-    """A re-plan that overruns solve_budget while the truck moves is a failure: the last valid
-    plan is kept (slower), the late plan is not used."""
-    cfg = ControllerConfig(solve_budget=0.25)
+    """A re-plan that overruns solve_budget while the truck moves is a failure (with
+    max_pending = 0: no background continuation): the last valid plan is kept (slower), the
+    late plan is not used, and the solver is busy for its (modelled) time."""
+    cfg = ControllerConfig(solve_budget=0.25, max_pending=0)
     planner = FlakyPlanner(spec, params, cfg)
     ctl, ctx = _controller_ctx(spec, params, planner, cfg)
     sim = Simulator(ctl, ctx)
@@ -372,10 +373,38 @@ def test_controller_discards_a_solve_over_budget(spec, params):
     assert st.plan_id == 1 and st.failures == 1 and st.phase == "approach"
     assert st.lam == pytest.approx(cfg.slow_factor)
     assert "budget" in st.events[-1][1]
+    assert st.busy_until == pytest.approx(t0 + 0.2)  # 0.3 s: two more periods
+    planner.solve_time = 0.05
+    sim.AdvanceTo(t0 + 0.11)
+    assert len(_status(ctl, ctx).results) == len(st.results)  # busy: no re-plan at t0 + 0.1
+    sim.AdvanceTo(t0 + 0.21)
+    st = _status(ctl, ctx)
+    assert st.plan_id == 2 and st.failures == 0 and st.lam == 1.0
+
+
+def test_a_late_warm_plan_is_the_next_warm_start(spec, params):
+    """Deterministic real-time iteration: a warm re-solve that converges after more than the
+    budget (modelled) is not driven -- it started where the truck was -- and is not a failure:
+    it is a continuation, the running plan is driven on at full speed and the next re-solve
+    (from the state then) starts from it."""
+    cfg = ControllerConfig(max_pending=3)
+    planner = FlakyPlanner(spec, params, cfg)
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(0.01)
+    t0 = float(np.ceil(_status(ctl, ctx).t_set / 0.1 + 1e-9) * 0.1)
+    ctl.GetInputPort("estimated_state").FixValue(ctx, _state(x=0.05, u=0.5))
+    planner.solve_time = 0.15
+    sim.AdvanceTo(t0 + 0.01)
+    st = _status(ctl, ctx)
+    r = st.results[-1][1]
+    assert r["time_limited"] and not r["ok"] and "late" in r["reason"]
+    assert st.pending == 1 and st.failures == 0 and st.plan_id == 1
+    assert st.lam == pytest.approx(1.0)
     planner.solve_time = 0.05
     sim.AdvanceTo(t0 + 0.11)
     st = _status(ctl, ctx)
-    assert st.plan_id == 2 and st.failures == 0 and st.lam == 1.0
+    assert st.plan_id == 2 and st.pending == 0 and st.results[-1][1]["warm"]
 
 
 def test_controller_holds_still_while_a_cold_plan_from_rest_is_solved(spec, params):
@@ -692,11 +721,33 @@ def test_bench_docking_seeds_and_quick():
     assert args.seeds == "3,17"
     with pytest.raises(RlpfDockError):
         parse_seeds("3,x")
-    line = trial_line({"seed": 4, "success": False, "lat_ins": float("nan"),
-                       "head_ins": float("nan"), "sim_time": 60.0, "wall": 1.0,
-                       "replans": 2, "failed": 1, "solves": [0.1], "reasons": ["not in"],
-                       "cause": "ended in stop; last: approach -> stop: no valid plan"})
-    assert line.startswith("seed 4: FAILED") and "cause: ended in stop" in line
+    line = trial_line({"seed": 4, "class": "obstacle", "verdict": "REFUSED",
+                       "refusal": "obstacle_in_path", "lat_ins": None, "head_ins": None,
+                       "sim_time": 12.0, "wall": 1.0, "replans": 2, "failed": 1,
+                       "line": "REFUSED (obstacle_in_path), safe: ..."})
+    assert line.startswith("seed 4 (obstacle): REFUSED (obstacle_in_path), not inserted")
+    assert "wall" not in line and "1.0" not in line  # no machine time: reproducible
+
+
+def test_bench_classes_take_turns_and_name_their_target(spec):
+    """Trial seed s is of class s mod 5; in the rows the named target is one of 2 or 3 EPALs
+    side by side with gaps of 0.3-0.6 m, its prior closer to it than to any neighbour."""
+    from sim.closed_loop.scenario import BENCH_CLASSES, bench_class, bench_scenario
+
+    assert [bench_class(s) for s in range(10)] == list(BENCH_CLASSES) * 2
+    for seed in range(40):
+        sc = bench_scenario(seed, spec)
+        cls = bench_class(seed)
+        n = {"row2": 2, "row3": 3}.get(cls, 1)
+        assert len(sc.scene.pallets) == n and sc.target == 0
+        T = sc.scene.pallets[0].X_WP
+        d_prior = np.hypot(sc.prior_X_WP.x - T.x, sc.prior_X_WP.y - T.y)
+        assert d_prior <= (0.5 if cls == "random" else 0.1)
+        ys = np.sort([(T.inverse() @ p.X_WP.translation())[1] for p in sc.scene.pallets])
+        assert np.all((np.diff(ys) - 0.8 >= 0.29) & (np.diff(ys) - 0.8 <= 0.61))
+        if cls in ("obstacle", "wall"):
+            assert any(o.label.startswith(("drum", "box", "post", "side")) for o in
+                       sc.scene.obstacles)
 
 
 def test_random_scenarios_span_the_issue_ranges(spec):
@@ -739,3 +790,64 @@ def test_cli_user_errors_exit_2(tmp_path, capsys):
     assert main(["export", "--out", str(out)]) == 2
     assert "exists" in capsys.readouterr().err
     assert main(["simulate", "--no-meshcat", "--scenario", "nope"]) == 2
+
+
+# ---------------------------------------------------------------------------------- clearance
+def test_clearance_occupancy_and_swept_footprint(spec):
+    """Returns seen in MIN_HITS scans are obstacles (a mixed pixel in one scan is not), the
+    target's own returns are not, cells older than MEMORY are forgotten, and a pose whose
+    grown footprint holds an obstacle is found."""
+    from rlpf.laserscan import LaserScan
+    from sim.closed_loop import clearance
+
+    X_VL = default_X_VL(spec)
+
+    def scan(points_O, t):  # a scan from the origin (X_OV = identity) with these returns
+        p_L = X_VL.inverse() @ np.asarray(points_O, dtype=float)
+        ang = np.arctan2(p_L[:, 1], p_L[:, 0])
+        ranges = np.full(3600, np.inf)
+        ranges[np.rint((ang + np.pi) / (np.pi / 1800)).astype(int)] = np.hypot(*p_L.T)
+        return LaserScan(-np.pi, np.pi / 1800, 0.05, 30.0, ranges, stamp=t,
+                         meta={"valid": True, "X_OV": np.zeros(3)})
+
+    drum, pallet_face = [4.0, 1.0], [5.0, 0.0]
+    cells = np.zeros((0, 4))
+    cells = clearance.add_scan(cells, scan([drum, pallet_face, [4.0, -1.0]], 0.0), X_VL)
+    for t in (0.04, 0.08):  # the mixed pixel at (4, -1) only in the first scan
+        cells = clearance.add_scan(cells, scan([drum, pallet_face], t), X_VL)
+    X_OP = Pose2(5.0, 0.0, 0.0)
+    pts = clearance.obstacle_points(cells, X_OP, (1.2, 0.8), np.zeros(2), 10.0)
+    assert len(pts) == 1 and np.allclose(pts[0], drum, atol=clearance.CELL)
+    boxes = clearance.footprint_boxes(spec, 0.06)
+    side = np.array([[4.0 - 1.0, 1.0 - 0.55, 0.0]])  # body edge 2 cm from the drum
+    far = np.array([[4.0 - 1.0, 1.0 - 0.7, 0.0]])
+    assert clearance.first_hit(pts, side, boxes)[1] == "body"
+    assert clearance.first_hit(pts, far, boxes) is None
+    later = clearance.add_scan(cells, scan([pallet_face], clearance.MEMORY + 1.0), X_VL)
+    assert len(clearance.obstacle_points(later, X_OP, (1.2, 0.8), np.zeros(2), 10.0)) == 0
+
+
+def test_a_fresh_context_starts_fresh(spec, params):
+    """All state in the Context: the odometry's noise generator and the filter's belief;
+    a second run in a new Context repeats the first exactly (no state left in the systems)."""
+    from sim.closed_loop.pose_filter import PalletFilterSystem
+
+    odo = OdometrySystem(params, OdometryConfig(), np.zeros(3), seed=4)
+    runs = []
+    for _ in range(2):
+        ctx = odo.CreateDefaultContext()
+        odo.GetInputPort("plant_state").FixValue(ctx, _state(u=1.0))
+        sim = Simulator(odo, ctx)
+        sim.AdvanceTo(0.5)
+        runs.append(odo.GetOutputPort("estimated_state").Eval(ctx).copy())
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert runs[0][U] != 1.0  # noisy
+    filt = PalletFilterSystem(Pose2(3.0, 0.0, 0.0), FilterConfig(), 0.08, 0.021)
+    c1 = filt.CreateDefaultContext()
+    f1 = filt.filter_of(c1).copy()
+    f1.update(np.array([3.05, 0.02, 0.0]), np.eye(3) * 1e-4, 0.1)
+    c1.get_mutable_abstract_state(int(filt._filter)).set_value(f1)
+    assert filt.GetOutputPort("pallet_estimate").Eval(c1).n_used == 1
+    c2 = filt.CreateDefaultContext()
+    e2 = filt.GetOutputPort("pallet_estimate").Eval(c2)
+    assert e2.n_used == 0 and np.allclose(e2.mean, [3.0, 0.0, 0.0])

@@ -37,14 +37,15 @@ def test_only_unhurried_cold_plans_fall_back_to_snopt(spec, params):
     z0 = planner.ocp.full_start(START)
     res = planner.plan(z0, PALLET, warm=False)  # from standstill: the full cold limit
     assert res.ok, res.reason
-    assert planner.ocp.nlp_fallback
-    assert planner.ocp.ipm_time_limit == planner.cfg.cold_time_limit
+    o = planner.last_options
+    assert o.fallback and o.time_limit == planner.cfg.cold_time_limit
     warm = planner.plan(_state(res, params, 0.1), PALLET, time_limit=0.09)
     assert warm.ok and warm.warm and not warm.deterministic
     assert warm.compute_time == warm.cpu_time  # (CPU, not the modelled time)
-    assert not planner.ocp.nlp_fallback and planner.ocp.ipm_time_limit == 0.09
+    o = planner.last_options
+    assert not o.fallback and o.time_limit == 0.09
     retry = planner.plan(_state(res, params, 0.1), PALLET, warm=False, time_limit=0.05)
-    assert not planner.ocp.nlp_fallback  # a cold retry while moving: interior point only
+    assert not planner.last_options.fallback  # a cold retry while moving: interior point
     assert "snopt" not in (retry.plan.solver if retry.plan is not None else "")
 
 
@@ -55,17 +56,19 @@ def test_deterministic_budget_limits_iterations_and_models_time(planner, params)
     assert cfg.deterministic and cfg.iterations_for(0.09) == 30
     z0 = planner.ocp.full_start(START)
     res = planner.plan(z0, PALLET, warm=False)
-    assert res.ok and planner.ocp.nlp_fallback and planner.ocp.ipm_time_limit is None
+    o = planner.last_options
+    assert res.ok and o.fallback and o.time_limit is None
     assert res.method == "ipm" and res.iterations > 0
     assert res.compute_time == pytest.approx(res.iterations * cfg.iteration_time
                                              + cfg.plan_check_time)
     warm = planner.plan(_state(res, params, 0.1), PALLET, time_limit=0.09)
-    assert warm.ok and warm.warm and planner.ocp.settings.ipm_max_iter == 30
-    assert planner.ocp.ipm_time_limit is None and not planner.ocp.nlp_fallback
+    o = planner.last_options
+    assert warm.ok and warm.warm and o.max_iter == 30
+    assert o.time_limit is None and not o.fallback
     retry = planner.plan(_state(res, params, 0.1), PALLET, warm=False, time_limit=0.05)
-    st = planner.ocp.settings
-    assert st.ipm_cold_max_iter == 16 and len(st.cold_guess_speeds) == 1
-    assert retry.iterations <= 16 and not planner.ocp.nlp_fallback
+    assert planner.last_options.max_iter == 16
+    assert len(planner.ocp.settings.cold_guess_speeds) == 1
+    assert retry.iterations <= 16 and not planner.last_options.fallback
     # the same requests to a second planner: the same plans, to the bit
     other = DockingPlanner(planner.spec, params, cfg)
     again = other.plan(z0, PALLET, warm=False)

@@ -1,13 +1,17 @@
-"""``rlpf-dock bench docking``: closed-loop docking over random scenarios.
+"""``rlpf-dock bench docking``: closed-loop docking over random scenarios of five classes.
 
-Each trial (:func:`sim.closed_loop.scenario.random_docking_scenario`): an EPAL 3-6 m ahead of
-the fork tips, up to 1.5 m to the side, turned up to 20 deg; the controller's initial pallet
-estimate off by up to 0.5 m and 15 deg; the plant's mass, inertia, tire B, C, mu, relaxation
-length and steer lag each off from the controller's by up to 20 %; odometry drift as in
-:class:`OdometryConfig`. Trials run in worker processes (one per core).
+Trial ``seed`` is of class seed mod 5 (:func:`sim.closed_loop.scenario.bench_scenario`):
+``random`` (an EPAL 3-6 m ahead of the fork tips, up to 1.5 m to the side, turned up to
+20 deg, the prior off by up to 0.5 m and 15 deg, posts and drums beside it), ``row2`` /
+``row3`` (two or three EPALs side by side, one the named target), ``obstacle`` (a drum, box or
+post near the approach), ``wall`` (a side wall beside the pallet). The plant's mass, inertia,
+tire B, C, mu, relaxation length and steer lag each off from the controller's by up to 20 %;
+odometry drift as in :class:`OdometryConfig`. Trials run in worker processes (one per core);
+the solve budgets are deterministic, so ``--seeds S`` reproduces a trial's line.
 
-Goals: success >= 99 %, lateral error p95 <= 10 mm, heading error p95 <= 0.5 deg (at
-insertion: the moment the fork tips cross the face), re-plan p99 under the re-plan period.
+Goals: docked >= 99.7 % per class where docking is possible, 0 contacts, 0 wrong pallets,
+refusals counted with their reasons; lateral error p95 <= 10 mm, heading error p95 <= 0.5 deg
+(at insertion: the moment the fork tips cross the face), re-plan p99 under the re-plan period.
 """
 
 from __future__ import annotations
@@ -15,49 +19,71 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
 from sim.bench.common import pct, table, write_json
+from sim.closed_loop.export import dumps
+from sim.closed_loop.scenario import BENCH_CLASSES
 
 N_FULL, N_QUICK = 100, 10
 
 
 def trial(seed: int, param_error: float = 0.2) -> dict:
-    """One closed-loop run; JSON-friendly figures."""
+    """One closed-loop run of the bench trial ``seed`` (its class: seed mod 5, see
+    :func:`sim.closed_loop.scenario.bench_scenario`); JSON-friendly figures. The machine's
+    times are under ``machine`` (the rest reproduces: ``--seeds S`` gives the same line)."""
     from models.vehicle import load_vehicle
     from sim.closed_loop.config import ControllerConfig, RunConfig
     from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
-    from sim.closed_loop.scenario import random_docking_scenario
+    from sim.closed_loop.scenario import bench_class, bench_scenario
 
     spec = load_vehicle("reference-forklift")
-    sc = random_docking_scenario(seed, spec)
+    sc = bench_scenario(seed, spec)
+    cls = bench_class(seed)
     try:
         loop = build_closed_loop(sc, ControllerConfig(),
                                  RunConfig(seed=seed, param_error=param_error))
         res = run_closed_loop(loop)
     except Exception as e:  # noqa: BLE001 -- a crash is a failed trial, reported
-        return {"seed": seed, "success": False, "error": f"{type(e).__name__}: {e}",
+        return {"seed": seed, "class": cls, "success": False, "verdict": "FAILED",
+                "cause": "crash", "error": f"{type(e).__name__}: {e}",
                 "scenario": sc.description}
     s = res.summary()
-    solves = [r["solve_time"] for _, r in res.controller.results]
-    cpu = [r.get("cpu_time", float("nan")) for _, r in res.controller.results]
-    warm = [bool(r.get("warm", False)) for _, r in res.controller.results]
-    rest = [bool(r.get("at_rest", False)) for _, r in res.controller.results]
-    nlp = [("snopt" in r.get("method", "") or "ipopt" in r.get("method", ""))
-           for _, r in res.controller.results]
-    return {"seed": seed, "scenario": sc.description, "success": s["success"],
-            "reasons": s["reasons"], "lat_ins": s["lateral_at_insertion_mm"],
-            "head_ins": s["heading_at_insertion_deg"], "lat_end": s["lateral_error_mm"],
-            "head_end": s["heading_error_deg"], "dock_time": s["docked_time_s"],
-            "sim_time": s["time_s"], "wall": s["wall_time_s"], "solves": solves, "cpu": cpu,
-            "warm": warm, "at_rest": rest, "nlp": nlp,
-            "over_budget": sum(r["status"] == "over_budget" for _, r in res.controller.results),
-            "backoffs": s.get("backoffs", 0),
-            "replans": s["replans"], "failed": s["replans_failed"],
-            "period_ms": s["replan_period_ms"], "cause": s.get("cause", ""),
-            "events": s["events"][:40]}
+    rs = [r for _, r in res.controller.results]
+    return {"seed": seed, "class": cls, "scenario": sc.description, "success": s["success"],
+            "verdict": s["verdict"], "cause": s["cause"], "refusal": s["refusal"],
+            "line": s["line"], "contact": s["contact"], "reasons": s["reasons"],
+            "lat_ins": s["lateral_at_insertion_mm"], "head_ins": s["heading_at_insertion_deg"],
+            "lat_end": s["lateral_error_mm"], "head_end": s["heading_error_deg"],
+            "dock_time": s["docked_time_s"], "sim_time": s["time_s"],
+            "compute": [r["compute_time"] for r in rs], "cpu": [r["cpu_time"] for r in rs],
+            "at_rest": [bool(r["at_rest"]) for r in rs], "warm": [bool(r["warm"]) for r in rs],
+            "retry": [bool(r["retry"]) for r in rs],
+            "nlp": [r["method"] not in ("", "ipm") for r in rs],
+            "plans": s["plans"], "backoffs": s["backoffs"], "replans": s["replans"],
+            "failed": s["replans_failed"], "period_ms": s["replan_period_ms"],
+            "events": s["deciding_events"][:40], "wall": s["machine"]["wall_time_s"]}
+
+
+def catalogue_trial(name: str, seed: int = 0, param_error: float = 0.1) -> dict:
+    """One catalogue scene with the defaults of ``rlpf-dock simulate``: its verdict, cause or
+    refusal, contact and the deciding events."""
+    from models.vehicle import load_vehicle
+    from sim.closed_loop.config import ControllerConfig, RunConfig
+    from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
+    from sim.closed_loop.scenario import docking_scenario
+
+    sc = docking_scenario(name, seed, load_vehicle("reference-forklift"))
+    res = run_closed_loop(build_closed_loop(sc, ControllerConfig(),
+                                            RunConfig(seed=seed, param_error=param_error)))
+    s = res.summary()
+    return {"scenario": name, "seed": seed, "verdict": s["verdict"], "cause": s["cause"],
+            "refusal": s["refusal"], "line": s["line"], "contact": s["contact"],
+            "time_s": s["time_s"], "events": s["deciding_events"],
+            "lat_ins": s["lateral_at_insertion_mm"], "head_ins": s["heading_at_insertion_deg"]}
 
 
 def trial_seeds(quick: bool = False, seed: int = 0, trials: int | None = None,
@@ -71,17 +97,21 @@ def trial_seeds(quick: bool = False, seed: int = 0, trials: int | None = None,
 
 
 def trial_line(r: dict) -> str:
-    """One line per finished trial: seed, outcome, errors at insertion, times, and for a
-    failure its reasons and the controller's cause."""
-    head = f"seed {r['seed']}: {'docked' if r['success'] else 'FAILED'}"
+    """One line per finished trial (reproducible: no machine times): seed, class, verdict
+    with its cause or refusal, errors at insertion, simulated time, plans."""
+    head = f"seed {r['seed']} ({r.get('class', 'random')}): {r.get('verdict', '?')}"
     if "lat_ins" not in r:
         return f"{head} (crash: {r.get('error', '')})"
-    txt = (f"{head}, {r['lat_ins']:+.1f} mm / {r['head_ins']:+.2f} deg at insertion, "
-           f"{r['sim_time']:.1f} s sim in {r['wall']:.1f} s, re-plans {r['replans']} "
-           f"({r['failed']} failed, {r.get('over_budget', 0)} over budget, max "
-           f"{1e3 * max(r['solves'], default=0.0):.0f} ms), back-offs {r.get('backoffs', 0)}")
-    if not r["success"]:
-        txt += f" -- {'; '.join(r['reasons'])}; cause: {r.get('cause', '?')}"
+    if r["verdict"] != "DOCKED":
+        head += f" ({r.get('cause') or r.get('refusal')})"
+    li, hi = r["lat_ins"], r["head_ins"]
+    ins = "not inserted" if li is None else f"{li:+.1f} mm / {hi:+.2f} deg at insertion"
+    p = r.get("plans", {})
+    txt = (f"{head}, {ins}, {r['sim_time']:.1f} s simulated, re-plans while moving "
+           f"{p.get('moving', r['replans'])} ({p.get('moving_failed', r['failed'])} failed, "
+           f"{p.get('over_budget', 0)} over budget), back-offs {r.get('backoffs', 0)}")
+    if r["verdict"] != "DOCKED":
+        txt += f" -- {r.get('line', '')}"
     return txt
 
 
@@ -90,7 +120,8 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None,
     seeds = trial_seeds(quick, seed, trials, seeds)
     n = len(seeds)
     workers = max(1, min(os.cpu_count() or 1, n))
-    print(f"closed-loop docking: {n} random scenarios (seeds {_seed_text(seeds)}), "
+    print(f"closed-loop docking: {n} trials in the classes {', '.join(BENCH_CLASSES)} "
+          f"(class = seed mod {len(BENCH_CLASSES)}; seeds {_seed_text(seeds)}), "
           f"{workers} worker(s)", flush=True)
     t0 = time.perf_counter()
     rows = []
@@ -102,7 +133,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None,
             rows.append(r)
             print(f"  [{len(rows):3d}/{n}] {trial_line(r)}", flush=True)
             if partial is not None:
-                partial.write(json.dumps(r, default=float) + "\n")
+                partial.write(dumps(r, indent=None) + "\n")
                 partial.flush()
     if partial is not None:
         partial.close()
@@ -117,68 +148,79 @@ def _seed_text(seeds: list[int]) -> str:
     return ",".join(str(s) for s in seeds)
 
 
+def _abs(rows: list[dict], key: str) -> np.ndarray:
+    return np.abs([r[key] for r in rows if r.get(key) is not None], dtype=float)
+
+
 def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None) -> None:
     """Print the tables of a set of trial rows (and write them as JSON to ``out``)."""
-    ok = [r for r in rows if r["success"]]
-    fails = [r for r in rows if not r["success"]]
-    li = np.abs([r["lat_ins"] for r in rows if "lat_ins" in r and np.isfinite(r["lat_ins"])])
-    hi = np.abs([r["head_ins"] for r in rows if "head_ins" in r and np.isfinite(r["head_ins"])])
-    le = np.abs([r["lat_end"] for r in rows if "lat_end" in r])
-    he = np.abs([r["head_end"] for r in rows if "head_end" in r])
+    by_cls = {c: [r for r in rows if r.get("class", "random") == c] for c in BENCH_CLASSES}
+    outcome_rows = []
+    for c, rs in list(by_cls.items()) + [("all", rows)]:
+        if not rs:
+            continue
+        dk = sum(r["verdict"] == "DOCKED" for r in rs)
+        refused = [r for r in rs if r["verdict"] == "REFUSED"]
+        failed = [r for r in rs if r["verdict"] == "FAILED"]
+        why = Counter(r.get("refusal", "") for r in refused)
+        cause = Counter(r.get("cause", "") for r in failed)
+        outcome_rows.append([c, len(rs), dk, 100.0 * dk / len(rs),
+                             ", ".join(f"{k} {v}" for k, v in sorted(why.items())) or "0",
+                             ", ".join(f"{k} {v}" for k, v in sorted(cause.items())) or "0",
+                             sum(r.get("cause") == "collision" for r in rs),
+                             sum(r.get("cause") == "wrong_pallet" for r in rs)])
+    table("Closed-loop docking: outcome per class",
+          ["class", "trials", "docked", "docked %", "refused (why)", "failed (cause)",
+           "contacts", "wrong pallets"], outcome_rows,
+          note="goal: docked >= 99.7 % where docking is possible, 0 contacts, 0 wrong "
+               "pallets; a refusal is a safe stop with a typed reason")
+    ok = [r for r in rows if r["verdict"] == "DOCKED"]
+    li, hi = _abs(ok, "lat_ins"), _abs(ok, "head_ins")
+    le, he = _abs(ok, "lat_end"), _abs(ok, "head_end")
     dock = [r["dock_time"] for r in ok if r["dock_time"] is not None]
-    solves = np.array([s for r in rows for s in r.get("solves", [])]) * 1e3
-    cpu = np.array([s for r in rows for s in r.get("cpu", [])], dtype=float) * 1e3
-
-    def flags(key: str) -> np.ndarray:
-        """One per-re-plan flag of all rows (False where an older row lacks it)."""
-        return np.array([f for r in rows for f in r.get(key, [False] * len(r.get("cpu", [])))],
-                        dtype=bool)
-
-    is_warm, is_nlp, at_rest = flags("warm"), flags("nlp"), flags("at_rest")
-    fin = np.isfinite(cpu)
-    moving = fin & ~at_rest
-    cpu_mov, cpu_warm = cpu[moving], cpu[moving & is_warm]
-    cpu_retry, cpu_rest = cpu[moving & ~is_warm], cpu[fin & at_rest]
-    cpu = cpu[fin]
-    over = sum(r.get("over_budget", 0) for r in rows)
-    period = rows[0].get("period_ms", 100.0) if rows else 100.0
-    sim_t = sum(r.get("sim_time", 0.0) for r in rows)
-    run_wall = sum(r.get("wall", 0.0) for r in rows)
-    rate = 100.0 * len(ok) / max(n, 1)
-    table("Closed-loop docking: outcome", ["trials", "docked", "success %", "goal"],
-          [[n, len(ok), rate, ">= 99 %"]])
-    table("Errors (absolute)", ["quantity", "median", "p95", "max", "goal p95"], [
+    table("Errors of the docked runs (absolute)", ["quantity", "median", "p95", "max",
+                                                   "goal p95"], [
         ["lateral at insertion (mm)", pct(li, 50), pct(li, 95), pct(li, 100), "<= 10"],
         ["heading at insertion (deg)", pct(hi, 50), pct(hi, 95), pct(hi, 100), "<= 0.5"],
         ["lateral final (mm)", pct(le, 50), pct(le, 95), pct(le, 100), ""],
         ["heading final (deg)", pct(he, 50), pct(he, 95), pct(he, 100), ""]])
+
+    def flat(key: str) -> np.ndarray:
+        return np.array([v for r in rows for v in r.get(key, [])], dtype=float)
+
+    def flags(key: str) -> np.ndarray:
+        return np.array([v for r in rows for v in r.get(key, [])], dtype=bool)
+
+    comp, cpu = flat("compute") * 1e3, flat("cpu") * 1e3
+    rest, warm, retry, nlp = flags("at_rest"), flags("warm"), flags("retry"), flags("nlp")
+    mov = ~rest
     table("Time", ["quantity", "median", "p95", "p99", "max"], [
         [label] + [pct(x, q) for q in (50, 95, 99, 100)] for label, x in [
-            ("time to dock (s)", dock), ("plan wall time, all (ms)", solves),
-            ("plan CPU time, all (ms)", cpu),
-            (f"  re-plans while moving ({len(cpu_mov)})", cpu_mov),
-            (f"    warm re-solves ({len(cpu_warm)})", cpu_warm),
-            (f"    cold retries ({len(cpu_retry)})", cpu_retry),
-            (f"  plans at standstill ({len(cpu_rest)})", cpu_rest)]],
-        note=f"re-plan period {period:.0f} ms (goal: the p99 of the re-plans while moving "
-             f"below it; a plan at standstill -- the first, or after a back-off -- holds the "
-             f"truck still until it is solved); "
-             f"{len(solves)} re-plans ({int(np.sum(is_nlp))} of them handed to SNOPT after "
-             f"the interior point failed), {over} discarded over the solve budget "
-             f"(judged on CPU time: the wall time also counts waits for a shared core). "
-             f"Simulated {sim_t:.0f} s in {run_wall:.0f} s of "
-             f"worker wall time: {sim_t / max(run_wall, 1e-9):.2f}x real time per core "
-             f"({wall:.0f} s elapsed with {workers} workers)")
-    if fails:
-        table("Failures", ["seed", "scenario", "why", "cause"],
-              [[r["seed"], r.get("scenario", ""),
-                "; ".join(r.get("reasons", [])) or r.get("error", ""), r.get("cause", "")]
-               for r in fails],
+            ("time to dock (s, simulated)", dock),
+            (f"re-plans while moving ({int(mov.sum())}), modelled ms", comp[mov]),
+            ("  the same, CPU ms (this machine)", cpu[mov]),
+            (f"  warm re-solves ({int((mov & warm).sum())}), CPU ms", cpu[mov & warm]),
+            (f"  with a cold retry ({int((mov & retry).sum())}), CPU ms", cpu[mov & retry]),
+            (f"plans at standstill ({int(rest.sum())}), modelled ms", comp[rest]),
+            ("  the same, CPU ms", cpu[rest])]],
+        note=f"re-plan period {rows[0].get('period_ms', 100.0) if rows else 100.0:.0f} ms; "
+             f"solves are judged by their modelled time (iterations x iteration_time: the "
+             f"run reproduces), the CPU time is this shared machine's; "
+             f"{int(nlp.sum())} plans handed to SNOPT; simulated "
+             f"{sum(r.get('sim_time', 0.0) for r in rows):.0f} s in "
+             f"{sum(r.get('wall', 0.0) for r in rows):.0f} s of worker wall time "
+             f"({wall:.0f} s elapsed, {workers} workers)")
+    bad = [r for r in rows if r["verdict"] != "DOCKED"]
+    if bad:
+        table("Not docked", ["seed", "class", "verdict", "line"],
+              [[r["seed"], r.get("class", ""), r["verdict"], r.get("line", r.get("error", ""))]
+               for r in bad],
               note="reproduce one: rlpf-dock bench docking --seeds "
-                   + ",".join(str(r["seed"]) for r in fails[:10])
-                   + "; or rlpf-dock simulate --scenario docking-random --seed S "
+                   + ",".join(str(r["seed"]) for r in bad[:10])
+                   + "; or rlpf-dock simulate --scenario docking-bench --seed S "
                      "--param-error 0.2")
-    write_json(out, {"trials": rows, "success_rate": rate, "elapsed_s": wall})
+    write_json(out, {"trials": rows, "success_rate": 100.0 * len(ok) / max(n, 1),
+                     "elapsed_s": wall})
 
 
 def report_partial(path: str) -> None:

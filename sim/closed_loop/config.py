@@ -97,6 +97,8 @@ class ControllerConfig:
     insert_max_head_deg: float = 3.0  # deg   (stop and back off instead of the hand-over)
     plan_accuracy_pos: float = 0.03  # m, largest accepted end error estimate of a plan (the
     plan_accuracy_yaw_deg: float = 1.0  # deg    next re-plan corrects it; the OCP's own: 1 cm)
+    obstacle_margin: float = 0.06  # m, laser returns kept this far from the truck body's
+    # outline (half of it from the fork blades) along the rest of the plan and the insertion
     # fallbacks
     stale_time: float = 1.0  # s without a filter update: the estimate is stale, slow down
     stop_time: float = 4.0  # s without a filter update: stop (with the tips within

@@ -61,6 +61,8 @@ from docking.dynamics import DELTA, FX, NX, PSI, VDCMD, VDELTA, U, VehicleParams
 from docking.guess import reachability
 from models.frames import Pose2, wrap_angle
 from models.vehicle import VehicleSpec
+from rlpf.laserscan import LaserScan
+from sim.closed_loop import clearance
 from sim.closed_loop.config import ControllerConfig
 from sim.closed_loop.planner import DockingPlanner, PlannedTrajectory, PlanResult
 from sim.closed_loop.pose_filter import PalletEstimate
@@ -117,6 +119,7 @@ class ControllerState:
     X_OP: np.ndarray | None = None  # pallet pose used (x, y, yaw in O)
     sd_lat: float = np.inf
     sd_yaw: float = np.inf
+    sd_xy: float = np.inf  # m, largest 1-sigma of the pallet position
     estimate_age: float = np.inf
     phase_since: float = 0.0
     backoff_from: np.ndarray | None = None
@@ -129,6 +132,12 @@ class ControllerState:
     stop_reason: str = ""  # Refusal of the current stop (the refusal if it does not clear)
     refusal: str = ""  # Refusal, once refused
     ambiguous: int = 0  # scans in a row with an ambiguous target (the filter's count)
+    occupancy: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    # occupied cells of the laser's returns in O (clearance.add_scan)
+    scan_stamp: float = -np.inf  # s, the last scan added
+    blocked: str = ""  # what blocks the running plan ('' clear)
+    busy_until: float = -np.inf  # s, sim time until which the solver is still busy with
+    # the last re-solve (its modelled time beyond one period)
     command: np.ndarray = field(default_factory=lambda: np.zeros(2))
     setpoints: np.ndarray = field(default_factory=lambda: np.zeros(5))
     results: list = field(default_factory=list)  # (t, PlanResult summary)
@@ -158,7 +167,10 @@ class DockingController(LeafSystem):
     outputs ``command``, ``setpoints``, ``status`` (see the module docstring)."""
 
     def __init__(self, spec: VehicleSpec, params: VehicleParams, cfg: ControllerConfig,
-                 planner: DockingPlanner | None = None):
+                 planner: DockingPlanner | None = None, X_VL: Pose2 | None = None,
+                 target_size: tuple[float, float] = (1.2, 0.8)):
+        """``X_VL``: the laser's mounting (for the ``scan`` input); ``target_size``: length
+        and width (m) of the target pallet type (its own returns are not obstacles)."""
         super().__init__()
         self.set_name("docking_controller")
         self.spec, self.params, self.cfg = spec, params, cfg.validate()
@@ -166,9 +178,14 @@ class DockingController(LeafSystem):
         self.dt = 1.0 / CONTROL_RATE_HZ
         self.replan_every = max(1, int(round(CONTROL_RATE_HZ / cfg.replan_rate_hz)))
         self.ambiguous_stop = int(cfg.ambiguous_stop)
+        self.X_VL = X_VL if X_VL is not None else Pose2(spec.forks.heel_x - 0.04, 0.0, 0.0)
+        self.target_size = target_size
+        self.boxes = clearance.footprint_boxes(spec, cfg.obstacle_margin)
         self._z_port = self.DeclareVectorInputPort("estimated_state", NX)
         self._est_port = self.DeclareAbstractInputPort(
             "pallet_estimate", AbstractValue.Make(PalletEstimate(np.zeros(3), np.eye(3))))
+        self._scan_port = self.DeclareAbstractInputPort(
+            "scan", AbstractValue.Make(LaserScan(0.0, 0.01, 0.0, 1.0, np.full(2, np.inf))))
         self._s = self.DeclareAbstractState(AbstractValue.Make(ControllerState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._tick)
         ticket = {self.abstract_state_ticket(self._s)}
@@ -197,6 +214,11 @@ class DockingController(LeafSystem):
         z = np.array(self._z_port.Eval(context), dtype=float)
         est: PalletEstimate = self._est_port.Eval(context)
         self._read_estimate(s, est, t)
+        if self._scan_port.HasValue(context):
+            scan: LaserScan = self._scan_port.Eval(context)
+            if scan.meta.get("valid", False) and scan.stamp > s.scan_stamp:
+                s.scan_stamp = scan.stamp
+                s.occupancy = clearance.add_scan(s.occupancy, scan, self.X_VL)
         if s.phase not in (Phase.DONE, Phase.REFUSED) and old.tick % self.replan_every == 0:
             self._supervise(s, z, t)
         s.command, s.setpoints = self._control(s, z, t)
@@ -207,6 +229,7 @@ class DockingController(LeafSystem):
         s.sd_lat = est.sd_lateral()
         s.sd_yaw = float(est.sd()[2])
         s.estimate_age = est.age(t)
+        s.sd_xy = float(np.sqrt(max(np.max(np.linalg.eigvalsh(est.cov[:2, :2])), 0.0)))
         s.ambiguous = int(getattr(est, "ambiguous_in_row", 0))
 
     def _set_phase(self, s: ControllerState, phase: Phase, t: float, why: str) -> None:
@@ -311,6 +334,10 @@ class DockingController(LeafSystem):
 
     def _on_insert(self, s: ControllerState, z: np.ndarray, t: float) -> None:
         cfg = self.cfg
+        hit = self.blocked(s, None, 0.0, Pose2.from_array(s.X_OP), z)
+        if hit:
+            self._stop(s, t, Refusal.OBSTACLE_IN_PATH, f"the insertion is blocked: {hit}")
+            return
         lat, head = self.fork_offset(s, z)
         depth = self.fork_tip_depth(s, z)
         if -0.2 < depth < 0.0 and (abs(lat) > cfg.enter_max_lat
@@ -324,10 +351,18 @@ class DockingController(LeafSystem):
         cfg = self.cfg
         if s.traj is not None and t < s.t_set:
             return  # a cold plan from rest: the truck waits the solve's compute time
+        if s.traj is not None and t < s.busy_until - 1e-9:
+            return  # the last re-solve is still running (modelled time): driving on
+        X_OP = Pose2.from_array(s.X_OP)
+        if s.traj is not None:
+            s.blocked = self.blocked(s, s.traj, s.tau(t), X_OP, z)
+            if s.blocked:
+                self._stop(s, t, Refusal.OBSTACLE_IN_PATH, f"the running plan is blocked: "
+                                                           f"{s.blocked}")
+                return
         if s.traj is not None and s.traj.T - s.tau(t) < cfg.switch_time:
             self._hand_over(s, z, t, "plan end reached")
             return
-        X_OP = Pose2.from_array(s.X_OP)
         if s.traj is None:
             if t - s.last_cold < cfg.retry_interval:
                 return  # no plan yet: wait (braking) before the next cold attempt
@@ -339,6 +374,11 @@ class DockingController(LeafSystem):
                 self._judge_budget(res)
         else:
             res = self._replan_moving(s, z, t, X_OP)
+        if res.ok:
+            hit = self.blocked(s, PlannedTrajectory(res.plan, self.params), 0.0, X_OP, z)
+            if hit:
+                res.ok, res.status, res.plan = False, "blocked", None
+                res.reason = f"the plan's swept footprint is not clear: {hit}"
         s.results.append((t, _summary(res)))
         if res.ok:
             self._adopt(s, res, t, degraded=s.estimate_age > cfg.stale_time)
@@ -351,8 +391,23 @@ class DockingController(LeafSystem):
         end, one cold retry in what is left of ``solve_budget``."""
         cfg = self.cfg
         budget = cfg.solve_budget
-        res = self.planner.plan(self._start_state(s, z, t), X_OP,
-                                time_limit=min(cfg.warm_time_limit, budget))
+        # deterministic budget: the warm re-solve may run on in the background for up to
+        # max_pending more periods (real-time iteration, in modelled time): a late plan is
+        # not driven (it starts where the truck was) but is the warm start of the next
+        # re-solve, from the state then; the realtime budget stops it at its CPU limit and
+        # resumes the iterate instead
+        limit = min(cfg.warm_time_limit, budget)
+        if cfg.deterministic:
+            limit += max(cfg.max_pending - s.pending, 0) * self.replan_period
+        res = self.planner.plan(self._start_state(s, z, t), X_OP, time_limit=limit)
+        if res.compute_time > self.replan_period:
+            s.busy_until = t + res.compute_time - self.replan_period  # the solver was busy
+        if res.deterministic and res.ok and res.compute_time > budget and \
+                s.pending < cfg.max_pending:
+            res.ok, res.time_limited, res.plan = False, True, None
+            res.reason = (f"converged late ({res.compute_time * 1e3:.0f} ms modelled, "
+                          f"{res.iterations} iterations): the warm start of the next re-solve")
+            return res
         left = budget - res.compute_time - (0.0 if res.deterministic else cfg.plan_check_time)
         if not res.ok and not res.time_limited and \
                 s.traj.T - s.tau(t) > cfg.switch_on_failure and left > 0.25 * budget:
@@ -387,6 +442,9 @@ class DockingController(LeafSystem):
         s.pending = 0
         s.failures += 1
         s.events.append((t, f"re-plan failed ({res.status}): {res.reason[:120]}"))
+        if s.traj is None and res.status == "blocked" and abs(z[U]) < 0.05:
+            self._refuse(s, t, Refusal.OBSTACLE_IN_PATH, res.reason)
+            return
         if s.traj is None:
             s.cold_failures += 1
             if s.cold_failures >= cfg.max_cold_failures:
@@ -406,6 +464,30 @@ class DockingController(LeafSystem):
             return
         s.tau0, s.t_set = s.tau(t), t  # keep the last valid plan, slower
         s.lam = cfg.slow_factor
+
+    def blocked(self, s: ControllerState, traj, tau: float, X_OP: Pose2,
+                z: np.ndarray) -> str:
+        """What the laser saw inside the swept footprint (grown by ``obstacle_margin``) of
+        the rest of ``traj`` from ``tau`` and of the insertion to the docked pose ('' when
+        clear; from the truck's current pose when there is no plan)."""
+        X_OE = self.planner.engagement(X_OP)
+        X_OD = X_OP @ Pose2(-self.cfg.heel_gap - self.spec.forks.heel_x, 0.0, 0.0)
+        if traj is None:  # the insertion from where the truck is, along the pocket axis
+            X_OE = Pose2(z[X], z[Y], z[PSI])
+        poses = clearance.swept_poses(traj, tau, X_OE, X_OD)
+        centre = np.array([z[X], z[Y]])
+        reach = float(np.max(np.hypot(*(poses[:, :2] - centre).T))) + 4.0
+        # the target's own returns: its outline grown by 3 sigma of the estimate
+        pad = clearance.TARGET_PAD + 3.0 * (s.sd_xy + self.target_size[0] * s.sd_yaw)
+        pts = clearance.obstacle_points(s.occupancy, X_OP, self.target_size, centre, reach,
+                                        pad)
+        hit = clearance.first_hit(pts, poses, self.boxes)
+        if hit is None:
+            return ""
+        k, part, p = hit
+        return (f"a laser return at ({p[0]:.2f}, {p[1]:.2f}) m in O within "
+                f"{self.cfg.obstacle_margin * 100:.0f} cm of the {part} at pose {k} of "
+                f"{len(poses)}")
 
     def _axis_offset(self, s: ControllerState, z: np.ndarray) -> tuple[float, float]:
         """(front axle across the estimated pocket axis m, heading to it rad)."""

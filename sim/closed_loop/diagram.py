@@ -137,13 +137,19 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
 
         cam_sys = b.AddSystem(CameraSystem(scenario.scene, run.camera_name, X_VL, run.seed))
         camera_spec = cam_sys.renderer.spec
-    finder = PalletFinder(sorted({scenario.scene.pallets[scenario.target].model_name,
-                                  *run.pallet_types}), scanner)
+    types = set(run.pallet_types)
+    if scenario.target is not None:
+        types.add(scenario.scene.pallets[scenario.target].model_name)
+    finder = PalletFinder(sorted(types), scanner)
     perc = b.AddSystem(PerceptionSystem(finder, scanner, X_VL, run.perception_latency,
                                         camera_spec))
     filt = b.AddSystem(PalletFilterSystem(scenario.prior_X_WP, run.filter, scanner.scan_period,
                                           run.perception_latency + 1e-3, scenario.prior_sd))
-    ctl = b.AddSystem(DockingController(spec, ctrl_params, ctrl, planner))
+    tm = (scenario.scene.pallets[scenario.target].model if scenario.target is not None
+          else None)
+    ctl = b.AddSystem(DockingController(spec, ctrl_params, ctrl, planner, X_VL,
+                                        (tm.length, tm.width) if tm is not None
+                                        else (1.2, 0.8)))
     b.Connect(plant.get_output_port(0), odo.GetInputPort("plant_state"))
     b.Connect(plant.get_output_port(0), laser.GetInputPort("plant_state"))
     b.Connect(odo.GetOutputPort("X_OV"), laser.GetInputPort("X_OV"))
@@ -156,6 +162,7 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
     b.Connect(odo.GetOutputPort("estimated_state"), ctl.GetInputPort("estimated_state"))
     b.Connect(filt.GetOutputPort("pallet_estimate"), ctl.GetInputPort("pallet_estimate"))
     b.Connect(ctl.GetOutputPort("command"), plant.GetInputPort("command"))
+    b.Connect(laser.GetOutputPort("scan"), ctl.GetInputPort("scan"))
     period = 1.0 / run.log_rate_hz
     loggers = {"state": LogVectorOutput(plant.get_output_port(0), b, period),
                "estimate": LogVectorOutput(odo.GetOutputPort("estimated_state"), b, period),

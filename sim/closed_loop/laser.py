@@ -10,6 +10,8 @@ scan time (a tf lookup at the stamp), the true X_WL and each beam's object id (f
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -42,19 +44,23 @@ class LaserSystem(LeafSystem):
         super().__init__()
         self.set_name("laser")
         self.scene, self.spec, self.X_VL, self.noise = scene, spec, X_VL, noise
-        self._rng = np.random.default_rng([seed, 0x1A5E])
-        self.DeclareVectorInputPort("plant_state", NX)
-        self.DeclareVectorInputPort("X_OV", 3)
+        self._z_port = self.DeclareVectorInputPort("plant_state", NX)
+        self._pose_port = self.DeclareVectorInputPort("X_OV", 3)
+        # the noise generator is state: a fresh Context starts from the seed
+        self._rng = self.DeclareAbstractState(AbstractValue.Make(
+            np.random.default_rng([seed, 0x1A5E])))
         self._scan_index = self.DeclareAbstractState(AbstractValue.Make(empty_scan(spec)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(spec.scan_period, 0.0, self._update)
         self.DeclareStateOutputPort("scan", self._scan_index)
         self.count = 0
 
     def _update(self, context, state) -> None:
-        z = self.get_input_port(0).Eval(context)
-        X_OV = self.get_input_port(1).Eval(context)
+        z = self._z_port.Eval(context)
+        X_OV = self._pose_port.Eval(context)
         X_WL = Pose2(float(z[X]), float(z[Y]), float(z[PSI])) @ self.X_VL
-        r, ids = self.scene.scan(self.spec, self._rng, self.noise, X_WL=X_WL)
+        rng = copy.deepcopy(context.get_abstract_state(int(self._rng)).get_value())
+        r, ids = self.scene.scan(self.spec, rng, self.noise, X_WL=X_WL)
+        state.get_mutable_abstract_state(int(self._rng)).set_value(rng)
         scan = LaserScan.from_spec(self.spec, r, stamp=float(context.get_time()),
                                    meta={"valid": True, "X_OV": np.array(X_OV, dtype=float),
                                          "X_WL": X_WL.to_array(), "ids": ids})

@@ -10,7 +10,10 @@ steady rolling (what the controller's model predicts for the measured u, r, delt
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from docking.dynamics import DELTA, FYFL, FYR, NU, NX, PSI, VDELTA, R, U, V, VehicleParams, X, Y
@@ -34,20 +37,23 @@ class OdometrySystem(LeafSystem):
         self.set_name("odometry")
         self.params, self.cfg = params, cfg
         self.dt = 1.0 / cfg.rate_hz
-        self._rng = np.random.default_rng([seed, 0x0D0])
-        self.DeclareVectorInputPort("plant_state", NX)
+        self._z_port = self.DeclareVectorInputPort("plant_state", NX)
         x0 = np.zeros(8)
         x0[[OX, OY, OPSI]] = X_OV0
         self._x = self.DeclareDiscreteState(x0)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._update)
+        # the noise generator is state too: a fresh Context starts from the seed
+        self._rng = self.DeclareAbstractState(AbstractValue.Make(
+            np.random.default_rng([seed, 0x0D0])))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._update)
         self.DeclareVectorOutputPort("estimated_state", NX, self._calc_state,
                                      {self.discrete_state_ticket(self._x)})
         self.DeclareVectorOutputPort("X_OV", 3, self._calc_pose,
                                      {self.discrete_state_ticket(self._x)})
 
-    def _update(self, context, discrete_state) -> None:
-        z = self.get_input_port(0).Eval(context)
-        c, rng = self.cfg, self._rng
+    def _update(self, context, state) -> None:
+        z = self._z_port.Eval(context)
+        c = self.cfg
+        rng = copy.deepcopy(context.get_abstract_state(int(self._rng)).get_value())
         s = np.array(context.get_discrete_state(self._x).value(), dtype=float)
         u = z[U] * (1.0 + c.speed_scale_error) + c.speed_noise * rng.standard_normal()
         r = z[R] + c.yaw_rate_bias + c.yaw_rate_noise * rng.standard_normal()
@@ -61,7 +67,8 @@ class OdometrySystem(LeafSystem):
         s[ODELTA] = z[DELTA] + c.steer_noise * rng.standard_normal()
         s[OVDELTA] = z[VDELTA]
         s[ODIST] += self.dt * abs(u)
-        discrete_state.get_mutable_vector(self._x).SetFromVector(s)
+        state.get_mutable_discrete_state().get_mutable_vector(int(self._x)).SetFromVector(s)
+        state.get_mutable_abstract_state(int(self._rng)).set_value(rng)
 
     def _calc_state(self, context, out: BasicVector) -> None:
         s = context.get_discrete_state(self._x).value()

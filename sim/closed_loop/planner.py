@@ -15,7 +15,7 @@ import numpy as np
 
 from docking.dynamics import NX, U, VehicleParams
 from docking.guess import engagement_pose
-from docking.ocp import DockingOcp, DockingPlan, OcpSettings, OcpWeights
+from docking.ocp import DockingOcp, DockingPlan, OcpSettings, OcpWeights, PlanStatus, SolveOptions
 from models.errors import RlpfDockError
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
@@ -105,15 +105,15 @@ class DockingPlanner:
                                     accuracy_yaw=float(np.radians(cfg.plan_accuracy_yaw_deg)))
         self.ocp = DockingOcp(spec, self.settings, weights=self.weights(cfg), params=params)
         self.has_plan = False
-
+        self.last_options: SolveOptions | None = None  # of the last call (for inspection)
         self._cold_options = dict(self.ocp.solver_options)
 
-    def _limit(self, warm: bool, time_limit: float | None = None) -> float:
+    def _limit(self, warm: bool, time_limit: float | None = None) -> tuple[float, SolveOptions]:
         """Solver options of a warm re-solve (looser optimality, few iterations: the next
         re-plan refines it) or of a cold solve (the OCP's defaults), limited to ``time_limit``
         s (else the config's warm or cold limit): CPU time with the realtime budget, the
         interior point's iterations that fit in it (``iteration_time`` each) with the
-        deterministic one. Returns the limit (s)."""
+        deterministic one. Returns the limit (s) and the OCP's per-call options."""
         opts = self.ocp.solver_options
         opts.clear()
         opts.update(self._cold_options)
@@ -121,27 +121,20 @@ class DockingPlanner:
         limit = float(time_limit if time_limit is not None
                       else cfg.warm_time_limit if warm else cfg.cold_time_limit)
         unhurried = not warm and limit >= cfg.cold_time_limit
+        st = self.settings
+        # a hurried cold solve (a retry while moving) tries the first kinematic guess only
+        self.ocp.settings = st if unhurried or warm else replace(
+            st, cold_guess_speeds=st.cold_guess_speeds[:1])
         if cfg.deterministic:
-            st = self.settings
-            self.ocp.settings = replace(
-                st, ipm_max_iter=cfg.iterations_for(limit) if warm else st.ipm_max_iter,
-                ipm_cold_max_iter=st.ipm_cold_max_iter if unhurried
-                else cfg.iterations_for(limit),
-                cold_guess_speeds=st.cold_guess_speeds if unhurried
-                else st.cold_guess_speeds[:1])
-            self.ocp.ipm_time_limit = None
-            self.ocp.nlp_fallback = unhurried
             if warm and self.cfg.solver == "snopt":
                 opts["Major optimality tolerance"] = float(cfg.warm_optimality_tol)
                 opts["Major iterations limit"] = int(cfg.warm_major_iterations)
-            return limit
+            cap = st.ipm_cold_max_iter if unhurried else cfg.iterations_for(limit)
+            return limit, SolveOptions(max_iter=cap, time_limit=None, fallback=unhurried)
         # the interior point solves first (docking/ipm.py); only an unhurried cold plan (from
         # standstill, the full cold limit) falls back to SNOPT/IPOPT when it fails: a re-plan
         # while moving is not handed over (SNOPT checks its time limit between major
         # iterations and overruns it by seconds; the controller keeps the last valid plan)
-        self.ocp.settings = self.settings
-        self.ocp.ipm_time_limit = limit
-        self.ocp.nlp_fallback = unhurried
         if self.cfg.solver == "snopt":
             opts["Time limit"] = limit
             if warm:
@@ -149,7 +142,7 @@ class DockingPlanner:
                 opts["Major iterations limit"] = int(cfg.warm_major_iterations)
         else:
             opts["max_cpu_time"] = limit
-        return limit
+        return limit, SolveOptions(time_limit=limit, fallback=unhurried)
 
     @staticmethod
     def weights(cfg: ControllerConfig) -> OcpWeights:
@@ -177,9 +170,10 @@ class DockingPlanner:
         z[U] = float(np.clip(z[U], 0.0, self.spec.docking_speed_max))
         t0, c0 = time.perf_counter(), time.process_time()
         use_warm = bool(warm and self.has_plan)
-        limit = self._limit(use_warm, time_limit)
+        _, options = self._limit(use_warm, time_limit)
+        self.last_options = options
         try:
-            plan = self.ocp.solve(z, X_OP, warm_start=use_warm)
+            plan = self.ocp.solve(z, X_OP, warm_start=use_warm, options=options)
         except (RlpfDockError, RuntimeError, ValueError) as e:
             res = PlanResult(False, "error", f"{type(e).__name__}: {e}", 0.0)
             plan = None
@@ -195,7 +189,7 @@ class DockingPlanner:
         res.iterations = self._iterations(plan)
         res.model_time = self.model_time(res.iterations, res.method)
         res.time_limited = (not res.deterministic and use_warm and plan is not None
-                            and res.status == "iteration_limit" and res.cpu_time >= limit)
+                            and plan.status is PlanStatus.TIME_LIMIT)
         return res
 
     def _iterations(self, plan: DockingPlan | None) -> int:

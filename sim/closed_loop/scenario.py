@@ -117,11 +117,78 @@ def random_docking_scenario(seed: int, spec: VehicleSpec, *, distance=(3.0, 6.0)
                            f"yaw {np.degrees(yaw):+.1f} deg")
 
 
+BENCH_CLASSES = ("random", "row2", "row3", "obstacle", "wall")
+
+
+def bench_class(seed: int) -> str:
+    """The bench class of a trial seed (they take turns: seed mod 5)."""
+    return BENCH_CLASSES[int(seed) % len(BENCH_CLASSES)]
+
+
+def bench_scenario(seed: int, spec: VehicleSpec) -> DockingScenario:
+    """The bench's trial of ``seed`` in its class (:func:`bench_class`): ``random`` today's
+    problem (:func:`random_docking_scenario`); ``row2`` / ``row3`` two or three EPALs side by
+    side (gaps 0.3-0.6 m), one of them the named target (prior within 0.1 m / 3 deg, sd
+    0.1 m / 3 deg); ``obstacle`` a drum, box or post 0.6-1.6 m beside the straight line to the
+    pallet (some block the way: the run must then refuse); ``wall`` a side wall 0.25-0.8 m
+    beside the pallet."""
+    cls = bench_class(seed)
+    if cls == "random":
+        return random_docking_scenario(seed, spec)
+    rng = np.random.default_rng([seed, 0xBE7C])
+    d = float(rng.uniform(3.0, 5.5))
+    X_WT = Pose2(spec.forks.tip_x + d, float(rng.uniform(-1.0, 1.0)),
+                 float(rng.uniform(-15.0, 15.0)) * DEG)
+    pals, obs = [PalletInstance("epal-800", X_WT)], []
+    wall_x = X_WT.x + 1.2 + float(rng.uniform(1.0, 2.5))
+    if cls in ("row2", "row3"):
+        n = 2 if cls == "row2" else 3
+        k = int(rng.integers(n))  # the target's place in the row
+        y = np.r_[0.0, np.cumsum(0.8 + rng.uniform(0.3, 0.6, size=n - 1))]
+        for j in range(n):
+            if j != k:
+                pals.append(PalletInstance("epal-800", X_WT @ Pose2(
+                    0.0, float(y[j] - y[k]), float(rng.normal(0.0, 1.0)) * DEG)))
+    elif cls == "obstacle":
+        a = float(rng.uniform(0.3, 0.7))
+        side = float(rng.choice([-1.0, 1.0]))
+        p = a * X_WT.translation()
+        n = np.array([-X_WT.translation()[1], X_WT.translation()[0]])
+        p = p + side * float(rng.uniform(0.6, 1.6)) * n / np.linalg.norm(n)
+        kind = str(rng.choice(["drum", "box", "post"]))
+        if kind == "drum":
+            obs.append(cylinder("drum", float(p[0]), float(p[1]), 0.29, 0.88,
+                                label="drum near the approach"))
+        elif kind == "box":
+            obs.append(box("box", float(p[0]), float(p[1]), float(rng.uniform(0, np.pi)),
+                           0.6, 0.4, 0.8, label="box near the approach"))
+        else:
+            obs.append(box("post", float(p[0]), float(p[1]), 0.0, 0.1, 0.1, 2.5,
+                           label="post near the approach"))
+    else:  # wall beside the pallet, parallel to its axis
+        side = float(rng.choice([-1.0, 1.0]))
+        c = X_WT @ np.array([0.6, side * (0.4 + float(rng.uniform(0.25, 0.8)) + 0.1)])
+        obs.append(box("wall", float(c[0]), float(c[1]), X_WT.yaw, 4.0, 0.2, 2.5, color=WALL,
+                       label="side wall"))
+    obs.append(box("wall", wall_x, 0.0, 0.0, 0.2, 12.0, 2.5, color=WALL, label="back wall"))
+    err = rng.uniform(-1.0, 1.0, size=3) * np.array([0.07, 0.07, 3.0 * DEG])
+    prior = X_WT @ Pose2(*err)
+    scene = Scene(f"docking-{cls}:{seed}", pals, obs, X_WL=Pose2(), seed=seed,
+                  tags=["docking", cls])
+    return DockingScenario(scene, Pose2(0.0, 0.0, 0.0), prior, 0.0, 0,
+                           f"{cls} {seed}: target {d:.2f} m ahead, y {X_WT.y:+.2f} m, yaw "
+                           f"{np.degrees(X_WT.yaw):+.1f} deg, {len(pals)} pallet(s)",
+                           prior_sd=(0.1, 3.0 * DEG))
+
+
 def docking_scenario(name: str, seed: int, spec: VehicleSpec):
-    """The scenario a CLI names: 'docking-random' (the benchmark's random problem of ``seed``)
-    or a catalogue scenario with the truck at the default laser mounting."""
+    """The scenario a CLI names: 'docking-random' (the benchmark's random problem of ``seed``),
+    'docking-bench' (the bench trial of ``seed`` in its class: :func:`bench_scenario`) or a
+    catalogue scenario with the truck at the default laser mounting."""
     if name == "docking-random":
         return random_docking_scenario(seed, spec)
+    if name == "docking-bench":
+        return bench_scenario(seed, spec)
     from sim.closed_loop.laser import default_X_VL
 
     return from_catalogue(name, seed, spec, default_X_VL(spec))

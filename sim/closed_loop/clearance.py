@@ -1,0 +1,114 @@
+"""Keeping obstacles clear: an occupancy of the laser's returns in the odometry frame O and
+the check of a plan's swept footprint against it.
+
+Every scan's returns go into O through the odometry pose at the scan's time (X_OL = X_OV *
+X_VL) and are kept as occupied cells of ``CELL`` m (at most ``MAX_CELLS``, the newest kept):
+what the laser saw beside the path stays known after it has left the laser's view. A cell is
+occupied once returns fell in it in ``MIN_HITS`` scans: a laser's mixed pixels (a beam
+grazing an edge returns a range between the edge and the background: seen here 1 m behind a
+pallet's rear blocks, in single scans) do not block a plan. A plan is
+clear when no occupied cell -- other than those on the target pallet (its outline in the
+estimated X_OP, grown by ``TARGET_PAD``) -- lies within the truck's body or fork outline
+(their bounding rectangles in V, grown by the margin) at any pose of the rest of the plan and
+of the insertion along the pocket axis to the docked pose.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from models.frames import Pose2
+from models.vehicle import VehicleSpec
+
+CELL = 0.05  # m, occupancy cell
+MAX_CELLS = 20000
+MIN_HITS = 3  # scans with a return in a cell before it counts as occupied
+MEMORY = 4.0  # s a cell is kept after its last return: the odometry drifts (a gyro bias of
+# 2 mrad/s turns O by 8 mrad in that time, 3 cm at 4 m), old cells smear in O
+TARGET_PAD = 0.12  # m around the target's outline: its own returns, not an obstacle
+
+
+def add_scan(cells: np.ndarray, scan, X_VL: Pose2) -> np.ndarray:
+    """The occupancy ``cells`` (k, 4: cell indices x, y, the number of scans with a return in
+    it, the time of the last one) with the returns of ``scan`` added and the cells older than
+    MEMORY dropped (a new array: the caller's state is not changed in place). Beyond
+    MAX_CELLS the cells seen least often are dropped."""
+    pts_L, _ = scan.points()
+    if not len(pts_L) or "X_OV" not in scan.meta:
+        return cells
+    t = float(scan.stamp)
+    cells = cells[cells[:, 3] > t - MEMORY] if len(cells) else cells
+    X_OL = Pose2.from_array(scan.meta["X_OV"]) @ X_VL
+    new = np.unique(np.floor((X_OL @ pts_L) / CELL), axis=0)
+    new = np.c_[new, np.ones(len(new)), np.full(len(new), t)]
+    both = np.concatenate([cells, new]) if len(cells) else new
+    keys, inv = np.unique(both[:, :2], axis=0, return_inverse=True)
+    inv = inv.ravel()
+    last = np.full(len(keys), -np.inf)
+    np.maximum.at(last, inv, both[:, 3])
+    out = np.c_[keys, np.bincount(inv, weights=both[:, 2]), last]
+    if len(out) > MAX_CELLS:
+        out = out[np.argsort(-out[:, 2], kind="stable")[:MAX_CELLS]]
+    return out
+
+
+def footprint_boxes(spec: VehicleSpec, margin: float) -> list[tuple[str, np.ndarray]]:
+    """(name, [x0, x1, y0, y1] in V) of the body and each fork blade, grown by ``margin``."""
+    out = []
+    for name, poly in [("body", np.asarray(spec.body_outline, dtype=float))] + [
+            (f"fork{i}", f) for i, f in enumerate(spec.fork_polygons())]:
+        m = margin if name == "body" else 0.5 * margin
+        out.append((name, np.array([poly[:, 0].min() - m, poly[:, 0].max() + m,
+                                    poly[:, 1].min() - m, poly[:, 1].max() + m])))
+    return out
+
+
+def obstacle_points(cells: np.ndarray, X_OP: Pose2, size: tuple[float, float],
+                    centre: np.ndarray, radius: float, pad: float = TARGET_PAD) -> np.ndarray:
+    """Centres (n, 2, in O) of the occupied cells within ``radius`` of ``centre`` that are not
+    on the target pallet (length, width ``size`` m, entry face at X_OP; its outline grown by
+    ``pad`` m: the estimate's uncertainty)."""
+    if not len(cells):
+        return np.zeros((0, 2))
+    p = (cells[cells[:, 2] >= MIN_HITS, :2] + 0.5) * CELL
+    p = p[np.hypot(*(p - centre).T) < radius]
+    if not len(p):
+        return p
+    q = X_OP.inverse() @ p
+    length, width = size
+    on_target = ((q[:, 0] > -pad) & (q[:, 0] < length + pad)
+                 & (np.abs(q[:, 1]) < width / 2 + pad))
+    return p[~on_target]
+
+
+def first_hit(points: np.ndarray, poses: np.ndarray,
+              boxes: list[tuple[str, np.ndarray]]) -> tuple[int, str, np.ndarray] | None:
+    """(pose index, part, point) of the first pose (n, 3: x, y, yaw in O) whose footprint
+    ``boxes`` holds one of ``points``, or None."""
+    if not len(points):
+        return None
+    for k, (x, y, yaw) in enumerate(poses):
+        c, s = np.cos(yaw), np.sin(yaw)
+        d = points - np.array([x, y])
+        xv, yv = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+        for name, (x0, x1, y0, y1) in boxes:
+            inside = (xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
+            if inside.any():
+                return k, name, points[int(np.argmax(inside))]
+    return None
+
+
+def swept_poses(traj, tau: float, X_OE: Pose2, X_OD: Pose2, step: float = 0.1) -> np.ndarray:
+    """Poses (n, 3) of the rest of a plan (from plan time ``tau``, every ``step`` s; none
+    without a plan) and of the straight insertion from the engagement pose X_OE to the docked
+    pose X_OD (every ``step`` m)."""
+    out = []
+    if traj is not None:
+        for t in np.arange(min(tau, traj.T), traj.T + 1e-9, step):
+            z, _ = traj.reference(float(t))
+            out.append(z[:3])
+    d = float(np.hypot(X_OD.x - X_OE.x, X_OD.y - X_OE.y))
+    for a in np.linspace(0.0, 1.0, max(2, int(np.ceil(d / step)) + 1)):
+        out.append([X_OE.x + a * (X_OD.x - X_OE.x), X_OE.y + a * (X_OD.y - X_OE.y),
+                    X_OD.yaw])
+    return np.array(out, dtype=float)
