@@ -223,8 +223,10 @@ class OcpSettings:
     # re-plans, and every jump is a transient the re-solve has to plan anew)
     start_unmeasured: str = "given"
     # a cold plan rejected as INACCURATE is solved again on this many times the segments
-    # (1: never; the plan then has refine_factor * knots + 1 knots)
+    # (1: never; the plan then has refine_factor * knots + 1 knots), at most refine_levels
+    # times in a row while it stays INACCURATE
     refine_factor: int = 2
+    refine_levels: int = 2
     # a failed cold plan of one solver of the NLP interface is tried with the other (in the
     # deterministic mode, before the NLP fallback; SolveOptions.alternate)
     cold_alternate: bool = True
@@ -623,20 +625,23 @@ class DockingOcp:
                         else f"; then {other}: {alt.status.value}: {alt.reason}")
         return keep
 
-    def _refined(self, plan: DockingPlan, req: _Request, opts: SolveOptions) -> DockingPlan:
+    def _refined(self, plan: DockingPlan, req: _Request, opts: SolveOptions,
+                 levels: int | None = None) -> DockingPlan:
         """A cold plan the solver converged to but whose collocation error is too large
         (INACCURATE: the transients of the tires and the steer lag between the knots) is
         solved again on ``refine_factor`` x N segments from its own interpolation (a twin
-        program, built on first use); the finer plan if it passes the checks."""
+        program, built on first use), up to ``refine_levels`` times; the finer plan if it
+        passes the checks."""
         st = self.settings
+        levels = st.refine_levels if levels is None else levels
         n_fine = self.N * st.refine_factor
         if (plan.status is not PlanStatus.INACCURATE or req.warm or st.refine_factor < 2
-                or n_fine > MAX_KNOTS):
+                or levels < 1 or n_fine > MAX_KNOTS):
             return plan
         if self._fine is None:
             terminal = "hard" if st.terminal == "soft_warm" else st.terminal
             self._fine = DockingOcp(self.spec, replace(st, knots=n_fine, terminal=terminal,
-                                                       refine_factor=1, cold_alternate=False),
+                                                       cold_alternate=False),
                                     self.weights, dict(self.solver_options), self.params)
         fine = self._fine
         fine.set_weights(self.weights)
@@ -649,6 +654,8 @@ class DockingOcp:
         out = fine.solve(req.z0, req.pallet, warm_start=True,
                          options=replace(opts, fallback=False))
         out.warm = False
+        if out.status is PlanStatus.INACCURATE and levels > 1:
+            out = fine._refined(out, replace(req, warm=False), opts, levels - 1)
         out.solve_time += plan.solve_time
         out.cpu_time += plan.cpu_time
         out.iterations = (out.iterations or 0) + (plan.iterations or 0)
