@@ -314,6 +314,18 @@ def _nearest_face(det, faces) -> tuple[float, float]:
                 abs(float(wrap_angle(det.X_LP.yaw - F.yaw)))) for F in faces)
 
 
+def _on_pallet_shaped_cluster(sc: Scene, det) -> bool:
+    """Is a detection on a block-like cluster with boxes at the middle and rear block
+    positions too (9 boxes): the same 2D section as a pallet, the camera's case?"""
+    p_W = sc.X_WL @ det.X_LP.translation()
+    for o in sc.obstacles:
+        if o.kind == "disturber" and len(o.solids) >= 9:
+            cen = np.mean([q.X_WS.translation() for q in o.solids], axis=0)
+            if np.hypot(*(cen - p_W)) < 1.0:
+                return True
+    return False
+
+
 def as_built_detection(sensor: str, n: int, seed0: int, label: str) -> dict:
     """The as-built class (``sim.as_built``): pallets drawn from the families, a tilted scan
     plane, clutter, disturbers, people, blocked faces; the finder looks for the families (its
@@ -337,6 +349,8 @@ def as_built_detection(sensor: str, n: int, seed0: int, label: str) -> dict:
             d, a = _nearest_face(det, faces)
             if d >= 0.3:
                 c["phantoms (accepted, no pallet within 30 cm)"] += 1
+                if _on_pallet_shaped_cluster(sc, det):
+                    c["  of which on 9-box clusters at block positions (2D-identical)"] += 1
             elif d > 0.03 or a > np.radians(1.0):
                 c["accepted with pose error > 3 cm / 1 deg"] += 1
         hit = [dt for dt in res.detections + res.blocked
