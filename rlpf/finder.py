@@ -252,6 +252,12 @@ class PalletFinder:
             if len(space.nominal.front_sections(z)) < 2:
                 raise ConfigError(f"{name}: fewer than two front blocks at z = {z} m")
         self._pockets = {n: s.pocket_widths() for n, s in self.spaces.items()}
+        # local lines: points closer than this (m) are one cluster (the widest fork opening of
+        # the types plus the beam spacing must not split a face), and the narrowest front
+        # (m, summed block widths) sets the vote rule
+        self._cluster_link = max(w for _, w in self._pockets.values()) + 0.1
+        self._min_front_width = min(float(np.sum(f[:, 3] - f[:, 2])) for f in
+                                    (s.nominal.front_sections(z) for s in self.spaces.values()))
         self._templates: dict[tuple[str, int], Template] = {}
 
     @property
@@ -321,8 +327,8 @@ class PalletFinder:
             ctx.debug["grid"] = grid
         t = time.perf_counter()
         lines = find_face_lines_local(
-            work, cfg, self.sensor.noise.range_sigma, ctx.beam_spacing, self._cluster_link(),
-            self._min_front_width(),
+            work, cfg, self.sensor.noise.range_sigma, ctx.beam_spacing, self._cluster_link,
+            self._min_front_width,
             accept=lambda ln: any(self._opening_centres(ln, m, ctx.beam_spacing)
                                   for m in self.models))
         ctx.timing["hough"] += time.perf_counter() - t
@@ -421,16 +427,6 @@ class PalletFinder:
             self._consensus(dup, ctx)
         if dup.status == ACCEPTED:
             ctx.detections.append(_detection(dup))
-
-    def _cluster_link(self) -> float:
-        """Points closer than this (m) are one cluster for the local Hough lines: a fork
-        opening (the widest of the types) plus the beam spacing must not split a face."""
-        return max(w for _, w in self._pockets.values()) + 0.1
-
-    def _min_front_width(self) -> float:
-        z = self.config.laser_height
-        return min(float(np.sum(f[:, 3] - f[:, 2])) for f in
-                   (self.spaces[n].model(()).front_sections(z) for n in self.spaces))
 
     # ----------------------------------------------------------------------------------------
     def _match(self, grid: PixelGrid, lines: list[FaceLine], ctx: ScanContext
