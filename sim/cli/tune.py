@@ -36,7 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--scenario", default=DEFAULT_SCENARIO)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--config", default=None, help="start from this controller config YAML")
+    p.add_argument("--config", default=None, help="start from this config YAML")
+    p.add_argument("--config-text", default=None,
+                   help="config YAML text, applied after --config")
     p.add_argument("--out", default="controller.yaml", help="where 'Save config' writes")
     p.add_argument("--runs", type=int, default=0,
                    help="run this many closed loops with the initial values, then exit")
@@ -80,8 +82,7 @@ def run(args: argparse.Namespace) -> int:
         ControllerConfig,
         RunConfig,
         apply_vehicle_overrides,
-        load_controller_config,
-        load_vehicle_overrides,
+        load_config,
         save_controller_config,
     )
     from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
@@ -91,16 +92,21 @@ def run(args: argparse.Namespace) -> int:
     from sim.closed_loop.scenario import from_catalogue
     from sim.closed_loop.visualizer import draw_forklift, draw_scene
 
-    cfg = load_controller_config(args.config) if args.config else ControllerConfig()
+    full = load_config(args.config, args.config_text)
+    cfg = full.controller
     base = load_vehicle("reference-forklift")
     vehicle = {"tau": base.tau_delta, "B": base.tires.B, "C": base.tires.C, "mu": base.tires.mu}
-    if args.config:
-        vehicle.update(load_vehicle_overrides(args.config))
+    vehicle.update(full.vehicle_overrides.as_dict())
     scenario = from_catalogue(args.scenario, args.seed, base, default_X_VL(base))
     meshcat = Meshcat()
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
     draw_scene(meshcat, scenario.scene)
     draw_forklift(meshcat, base, default_X_VL(base))
+    # the first view: truck and pallet, from behind and above the truck
+    a, b = scenario.X_WV0.translation(), scenario.prior_X_WP.translation()
+    c = 0.5 * (a + b)
+    back = a - 0.6 * (b - a)
+    meshcat.SetCameraPose(np.array([back[0], back[1], 4.5]), np.array([c[0], c[1], 0.0]))
     add_tuning_controls(meshcat, cfg, vehicle)
 
     def preview(c: ControllerConfig, ov: dict) -> None:

@@ -55,25 +55,26 @@ class PerceptionSystem(LeafSystem):
         self.set_name("perception")
         self.finder, self.X_VL, self.camera = finder, X_VL, camera
         self.range_sd = range_sd  # (m/m, rad/m): sd added per metre of range (far = biased)
-        self.DeclareAbstractInputPort(
+        self._scan_port = self.DeclareAbstractInputPort(
             "scan", AbstractValue.Make(LaserScan.from_spec(spec, np.full(spec.num_beams,
                                                                          np.inf))))
+        self._image_port = None
         if camera is not None:
-            self.DeclareAbstractInputPort("image", AbstractValue.Make({}))
+            self._image_port = self.DeclareAbstractInputPort("image", AbstractValue.Make({}))
         self._state = self.DeclareAbstractState(AbstractValue.Make(PerceptionOutput()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(spec.scan_period, latency, self._update)
         self.DeclareStateOutputPort("detections", self._state)
         self.times_ms: list[float] = []
 
     def _update(self, context, state) -> None:
-        scan: LaserScan = self.get_input_port(0).Eval(context)
+        scan: LaserScan = self._scan_port.Eval(context)
         prev: PerceptionOutput = context.get_abstract_state(int(self._state)).get_value()
         if not scan.meta.get("valid", False) or scan.stamp <= prev.stamp:
             return
         t0 = time.perf_counter()
         image = None
         if self.camera is not None:
-            img = self.get_input_port(1).Eval(context)
+            img = self._image_port.Eval(context)
             image = img.get("image") if img else None
         if image is not None:
             res = self.finder.find(scan, image, self.camera)
