@@ -1,10 +1,13 @@
 """The Range and Look Pallet Finder (RLPF), the laser part of the paper's Algorithm 1.
 
-scan -> points -> pixelize -> Hough lines with >= 2 segments -> rotated front-block template
-matched on each line -> candidates -> direct-search fit of the 2D block model -> PCP gate:
->= pcp_accept accepted; in [pcp_ambiguous, pcp_accept) ambiguous (the camera decides; without
-a camera the candidate stays ambiguous and is not reported as a pallet); below, rejected.
-When pallets are found their points are removed and the search runs again.
+scan -> points -> pixelize -> Hough lines with >= 2 segments, per cluster of points ->
+rotated front-block template matched on each line -> candidates -> direct-search fit of the 2D
+block model (for a pallet family, with its block sizes: ``rlpf.design``) -> laser gates (free
+pockets, uncertainty, approach corridor) -> PCP gate: >= pcp_accept accepted; in
+[pcp_ambiguous, pcp_accept) ambiguous (the camera decides; without a camera the candidate stays
+ambiguous and is not reported as a pallet); below, rejected. A pallet with something in its
+approach corridor is ``blocked``: reported apart, never a detection. When pallets are found
+their points are removed and the search runs again.
 """
 
 from __future__ import annotations
