@@ -196,15 +196,14 @@ class FamilyFace:
             ddx, ddy, sx, sy = rng.normal(0.0, tol, 4)
             b["size"] = [max(b["size"][0] + ddx, 0.03), max(b["size"][1] + ddy, 0.03)]
             b["center"] = [b["center"][0] + sx / 2, b["center"][1] + sy / 2]
-        damage = _damage(d, fam.wear, rng, self.face_name, fam) if worn else []
+        damage = _damage(d, fam.wear, rng, self.face_name) if worn else []
         d["name"] = f"{fam.name}-as-built"
         model = pallet_from_dict(d, self.face_name, where=f"{self.name} as built")
         return model, {"family": fam.name, "face": self.face_name, "params": p,
                        "damage": damage, "dict": d}
 
 
-def _damage(d: dict, wear: Wear, rng: np.random.Generator, face: str,
-            fam: PalletFamily) -> list[str]:
+def _damage(d: dict, wear: Wear, rng: np.random.Generator, face: str) -> list[str]:
     """Apply wear to a pallet dict in place: a middle or rear block missing (never one of the
     entry face's: such a pallet is not to be forked), a corner broken off any block, a bottom
     board displaced sideways."""

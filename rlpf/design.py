@@ -175,9 +175,9 @@ def _joint_jacobian(space: DesignSpace, cur: dict, X_LP: Pose2, a: np.ndarray, r
         rg = space.family.family.ranges[k]
         if rg.hi - rg.lo < 1e-9:
             continue
-        lo, hi = max(cur[k] - FD_STEP, rg.lo), min(cur[k] + FD_STEP, rg.hi)
-        r_lo, h_lo = predicted_ranges(space.segments(_key({**cur, k: lo})), X_LP, a)
-        r_hi, h_hi = predicted_ranges(space.segments(_key({**cur, k: hi})), X_LP, a)
+        lo, hi, s_lo, s_hi = _fd_designs(space, cur, k)
+        r_lo, h_lo = predicted_ranges(s_lo, X_LP, a)
+        r_hi, h_hi = predicted_ranges(s_hi, X_LP, a)
         same = (h_lo == hit) & (h_hi == hit)
         ok &= same
         with np.errstate(invalid="ignore"):
@@ -285,14 +285,19 @@ def _corner_design_jacobian(space: DesignSpace, cur: dict, keys: list[str], X_LP
     """d bearing / d design parameter (n, len(keys)) of the corners ``sil``, by central
     differences of their positions in P."""
     R = X_LP.rotation()
-    rg = space.family.family.ranges
     out = np.zeros((len(sil), len(keys)))
     for j, k in enumerate(keys):
-        lo, hi = max(cur[k] - FD_STEP, rg[k].lo), min(cur[k] + FD_STEP, rg[k].hi)
-        c_lo = space.segments(_key({**cur, k: lo}))[sil, 0]
-        c_hi = space.segments(_key({**cur, k: hi}))[sil, 0]
-        out[:, j] = np.einsum("ij,ij->i", d_dp, (c_hi - c_lo) @ R.T) / (hi - lo)
+        lo, hi, s_lo, s_hi = _fd_designs(space, cur, k)
+        out[:, j] = np.einsum("ij,ij->i", d_dp, (s_hi[sil, 0] - s_lo[sil, 0]) @ R.T) / (hi - lo)
     return out
+
+
+def _fd_designs(space: DesignSpace, cur: dict, k: str):
+    """The central-difference pair of designs for parameter k (``FD_STEP`` each way, clipped
+    to the family's range): (lo, hi, their block outline segments)."""
+    rg = space.family.family.ranges[k]
+    lo, hi = max(cur[k] - FD_STEP, rg.lo), min(cur[k] + FD_STEP, rg.hi)
+    return lo, hi, space.segments(_key({**cur, k: lo})), space.segments(_key({**cur, k: hi}))
 
 
 def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
