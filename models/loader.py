@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from models.errors import ModelError, UnknownModelError
@@ -42,9 +43,18 @@ def model_doc(d, where: str) -> Field:
 
 
 def catalogue(kind: str) -> dict[str, Path]:
-    """Names (and aliases) of the shipped models of one kind ('pallets', 'scanners', ...)."""
+    """Names (and aliases) of the shipped models of one kind ('pallets', 'scanners', ...).
+    Read again only when a file of that kind changes (its names and modification times)."""
+    files = sorted((DATA_DIR / kind).glob("*.yaml"))
+    stamp = tuple((p.name, p.stat().st_mtime_ns) for p in files)
+    return dict(_catalogue(kind, stamp))
+
+
+@functools.lru_cache(maxsize=64)
+def _catalogue(kind: str, stamp: tuple) -> tuple[tuple[str, Path], ...]:
     out: dict[str, Path] = {}
-    for p in sorted((DATA_DIR / kind).glob("*.yaml")):
+    for name, _ in stamp:
+        p = DATA_DIR / kind / name
         out[p.stem] = p
         try:
             aliases = read_yaml(p).get("aliases", []) or []
@@ -52,7 +62,7 @@ def catalogue(kind: str) -> dict[str, Path]:
             aliases = []
         for a in aliases if isinstance(aliases, list) else []:
             out[str(a)] = p
-    return out
+    return tuple(out.items())
 
 
 def resolve(kind: str, name: str) -> Path:

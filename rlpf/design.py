@@ -29,6 +29,7 @@ from rlpf.geometry import (
 SEARCH_SWEEPS = 2  # coordinate-search sweeps over the searched parameters
 COMPASS_FRACTIONS = (0.5, 0.25)  # compass steps after the bank, in bank steps
 SEGMENT_CACHE = 20000  # designs whose block outlines are kept (the bank has 5^5 = 3125)
+AFFINE_TOLERANCE = 1e-9  # m, the affine outline map against the direct construction
 Design = tuple[tuple[str, float], ...]  # sorted (parameter, value) pairs; () = the nominal
 
 
@@ -41,6 +42,8 @@ class DesignSpace:
     z: float
     family: FamilyFace | None = None
     _segments: dict = field(default_factory=dict, repr=False)
+    _affine_map: tuple | None = field(default=None, repr=False)
+    _affine_checked: bool = field(default=False, repr=False)
 
     @staticmethod
     def of(model_or_family: PalletModel | FamilyFace, z: float) -> DesignSpace:
@@ -56,17 +59,65 @@ class DesignSpace:
 
     def segments(self, design: Design = ()) -> np.ndarray:
         """Block outline segments (m, 2, 2) in P of a design at the laser height."""
-        if design not in self._segments:
-            if self.family is None or not design:
-                segs = model_segments_P(self.model(design), self.z)
+        segs = self._segments.get(design)
+        if segs is None:
+            aff = self._affine()
+            if aff is not None and design and {k for k, _ in design} <= set(SEARCHED):
+                segs = self._affine_segments(aff, [dict(design)])[0]
             else:
-                rects = self.family.block_sections_P(self.family.full_params(dict(design)),
-                                                     self.z)
-                segs = rectangles_to_segments(rects)
+                segs = self._direct_segments(design)
             if len(self._segments) > SEGMENT_CACHE:
                 self._segments.clear()
             self._segments[design] = segs
-        return self._segments[design]
+        return segs
+
+    def segments_of(self, designs: list[dict[str, float]]) -> np.ndarray:
+        """Block outlines (D, m, 2, 2) of D designs (dicts of searched parameters) at once."""
+        aff = self._affine()
+        if aff is None:
+            return np.stack([self.segments(_key(d)) for d in designs])
+        return self._affine_segments(aff, designs)
+
+    def _direct_segments(self, design: Design) -> np.ndarray:
+        if self.family is None or not design:
+            return model_segments_P(self.model(design), self.z)
+        rects = self.family.block_sections_P(self.family.full_params(dict(design)), self.z)
+        return rectangles_to_segments(rects)
+
+    def _affine(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The block outlines as an affine function of the searched parameters p (the layout
+        places every block edge at a linear combination of them): segments = b + A (p - p0),
+        as (p0, b, A); checked against the direct construction at the family's extremes,
+        None where it does not hold (a drawing, or a layout with a branch)."""
+        if not self._affine_checked:
+            self._affine_checked = True
+            self._affine_map = self._fit_affine() if self.family is not None else None
+        return self._affine_map
+
+    def _fit_affine(self):
+        rg = self.family.family.ranges
+        p0 = {k: rg[k].nominal for k in SEARCHED}
+        b = self._direct_segments(_key(p0))
+        cols = []
+        for k in SEARCHED:
+            h = max(rg[k].hi - rg[k].lo, 1e-3)
+            d = self._direct_segments(_key({**p0, k: p0[k] + h}))
+            if d.shape != b.shape:
+                return None
+            cols.append((d - b).ravel() / h)
+        aff = (np.array([p0[k] for k in SEARCHED]), b, np.stack(cols, axis=1))
+        for e in self.family.extremes():
+            d = self._direct_segments(_key(e))
+            if d.shape != b.shape or np.abs(self._affine_segments(aff, [e])[0] - d).max(
+                    ) > AFFINE_TOLERANCE:
+                return None
+        return aff
+
+    @staticmethod
+    def _affine_segments(aff, designs: list[dict[str, float]]) -> np.ndarray:
+        p0, b, A = aff
+        P = np.array([[d.get(k, p0[j]) for j, k in enumerate(SEARCHED)] for d in designs])
+        return (b.ravel()[None, :] + (P - p0) @ A.T).reshape(len(designs), *b.shape)
 
     def first_looks(self) -> list[Design]:
         """Designs tried at a template pose before any fit: the nominal and the extremes."""
@@ -140,7 +191,7 @@ class DesignSpace:
         batched cast; else the current one."""
         if not trials:
             return cur, best, False
-        segs = np.stack([self.segments(_key(t)) for t in trials])
+        segs = self.segments_of(trials)
         costs = robust_costs(x, segs, a, r, scale)
         j = int(np.argmin(costs))
         if costs[j] < best - 1e-9:

@@ -23,7 +23,9 @@ from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
 from models.frames import Pose2, wrap_angle
+from rlpf import kernels
 from rlpf.geometry import (
+    _f64,
     point_segment_distance,
     predicted_ranges,
     predicted_ranges_batch,
@@ -46,6 +48,9 @@ class FitResult:
 
 def robust_cost(x: np.ndarray, segments_P, angles, ranges, s: float) -> float:
     """Mean over the beams of 1 - exp(-e^2 / 2 s^2), e the range error (1 where no hit)."""
+    if kernels.ENABLED:
+        return kernels.robust_cost(_f64(segments_P), x[0], x[1], x[2], _f64(angles),
+                                   _f64(ranges), s)
     rh, _ = predicted_ranges(segments_P, Pose2(*x), angles)
     with np.errstate(invalid="ignore"):
         e = np.where(np.isfinite(rh), np.minimum(np.abs(ranges - rh), 10 * s), np.inf)
@@ -55,6 +60,9 @@ def robust_cost(x: np.ndarray, segments_P, angles, ranges, s: float) -> float:
 def robust_costs(x: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float
                  ) -> np.ndarray:
     """``robust_cost`` of D designs (segments (D, m, 2, 2), same m) at one pose: (D,)."""
+    if kernels.ENABLED:
+        return kernels.robust_costs_designs(_f64(segments_P), x[0], x[1], x[2], _f64(angles),
+                                            _f64(ranges), s)
     rh = predicted_ranges_batch(segments_P, Pose2(*x), angles)
     with np.errstate(invalid="ignore"):
         e = np.where(np.isfinite(rh), np.minimum(np.abs(ranges[None, :] - rh), 10 * s), np.inf)

@@ -6,6 +6,7 @@ import numpy as np
 
 from models.frames import Pose2, wrap_angle
 from models.pallet import PalletModel, rectangles_to_segments
+from rlpf import kernels
 
 
 def model_segments_P(model: PalletModel, z: float) -> np.ndarray:
@@ -22,6 +23,21 @@ def segments_in_L(segments_P: np.ndarray, X_LP: Pose2) -> np.ndarray:
 
 def predicted_ranges(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free ranges (m, inf for no hit) of beams at ``angles`` (rad, in L) from the laser
+    origin against the pallet at X_LP, with the index of the segment each beam hits (-1).
+    The compiled kernel (``rlpf.kernels``) when available, else ``predicted_ranges_numpy``
+    (same arithmetic, tested equal)."""
+    if kernels.ENABLED:
+        return kernels.ranges(_f64(segments_P), X_LP.x, X_LP.y, X_LP.yaw, _f64(angles))
+    return predicted_ranges_numpy(segments_P, X_LP, angles)
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def predicted_ranges_numpy(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free ranges (m, inf for no hit) of beams at ``angles`` (rad, in L) from the laser
     origin against the pallet at X_LP, with the index of the segment each beam hits.
 
@@ -59,6 +75,15 @@ def predicted_ranges(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
 
 def predicted_ranges_batch(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
                            ) -> np.ndarray:
+    """``predicted_ranges`` of D designs (segments (D, m, 2, 2) in P): ranges (D, n); the
+    compiled kernel when available, else ``predicted_ranges_batch_numpy``."""
+    if kernels.ENABLED:
+        return kernels.ranges_batch(_f64(segments_P), X_LP.x, X_LP.y, X_LP.yaw, _f64(angles))
+    return predicted_ranges_batch_numpy(segments_P, X_LP, angles)
+
+
+def predicted_ranges_batch_numpy(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
+                                 ) -> np.ndarray:
     """``predicted_ranges`` of D designs at once: segments (D, m, 2, 2) in P, all with the same
     number of segments; ranges (D, n) (m, inf for no hit). One numpy pass instead of D."""
     c, s = np.cos(X_LP.yaw), np.sin(X_LP.yaw)
