@@ -49,6 +49,7 @@ ControllerState, for drawing and summaries).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
@@ -146,6 +147,20 @@ class ControllerState:
     def tau(self, t: float) -> float:
         return self.tau0 + self.lam * max(t - self.t_set, 0.0)
 
+    def __deepcopy__(self, memo) -> ControllerState:
+        """A copy that owns its lists and arrays but shares the plan (a PlannedTrajectory is
+        never changed once built) and the records in the lists (never changed once
+        appended). Drake copies the whole diagram state around every unrestricted update;
+        a recursive deep copy of the growing plan records was a third of a run's time."""
+        new = copy.copy(self)
+        for f in ("results", "events"):
+            setattr(new, f, list(getattr(self, f)))
+        for f in ("X_OP", "backoff_from", "occupancy", "command", "setpoints"):
+            v = getattr(self, f)
+            if v is not None:
+                setattr(new, f, np.array(v, copy=True))
+        return new
+
     def cause(self) -> str:
         """Why the run is not docked (from the events): '' when done."""
         if self.phase == "done":
@@ -198,6 +213,11 @@ class DockingController(LeafSystem):
     @property
     def replan_period(self) -> float:
         return self.replan_every * self.dt
+
+    @property
+    def state_index(self):
+        """The AbstractStateIndex of the ControllerState (read it without a copy)."""
+        return self._s
 
     # ------------------------------------------------------------------------------ outputs
     def _calc_command(self, context, out: BasicVector) -> None:

@@ -213,7 +213,9 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
         if contact is not None:
             mon["contact"] = contact
             return EventStatus.ReachedTermination(ctl, contact["kind"])
-        st: ControllerState = status_port.Eval(cctx)
+        # the controller's state itself, not the status port (whose value is a deep copy
+        # of the state, its plan and event lists: a third of a run's time)
+        st: ControllerState = cctx.get_abstract_state(int(ctl.state_index)).get_value()
         if st.phase in (Phase.DONE, Phase.REFUSED) and mon["done_at"] is None:
             mon["done_at"] = t
         if progress is not None and t >= mon["next_progress"]:

@@ -108,6 +108,10 @@ class ContactChecker:
 
     def __init__(self, scene: Scene, spec: VehicleSpec, target: int | None):
         self.obs = scene_obstacles(scene)
+        self._centres = np.array([o.centre for o in self.obs]).reshape(-1, 2)
+        self._radii = np.array([o.radius for o in self.obs], dtype=float)
+        self._last: tuple[np.ndarray, float] | None = None  # the last pose tested
+        self._clearance = 0.0  # m, its clearance (lower bound)
         body = np.asarray(spec.body_outline, dtype=float)
         forks = spec.fork_polygons()
         self.parts = [("body", body, False)] + [(f"fork{i}", f, True)
@@ -126,10 +130,26 @@ class ContactChecker:
             self.others.append((i, poly, c, float(np.max(np.hypot(*(poly - c).T)))))
 
     def check(self, t: float, z: np.ndarray) -> dict | None:
-        """The contact at time t (s) with the true state z (11, in W), or None."""
-        X_WV = Pose2(z[X], z[Y], z[PSI])
+        """The contact at time t (s) with the true state z (11, in W), or None. A pose that
+        cannot touch anything (it moved less than the clearance of the last pose tested:
+        translation + |yaw change| x the truck's radius) is not tested again."""
+        p, psi = np.array([z[X], z[Y]], dtype=float), float(z[PSI])
+        if self._last is not None:
+            moved = float(np.hypot(*(p - self._last[0]))) + abs(
+                wrap_angle(psi - self._last[1])) * self.r_truck
+            if moved < self._clearance:
+                return None
+        contact, clearance = self._test(t, Pose2(p[0], p[1], psi))
+        self._last, self._clearance = (p, psi), clearance
+        return contact
+
+    def _test(self, t: float, X_WV: Pose2) -> tuple[dict | None, float]:
+        """(the contact at X_WV or None, a lower bound (m) of the clearance to everything)."""
         p = X_WV.translation()
-        near = [o for o in self.obs if np.hypot(*(o.centre - p)) < o.radius + self.r_truck]
+        d = np.hypot(self._centres[:, 0] - p[0], self._centres[:, 1] - p[1])
+        far = d >= self._radii + self.r_truck
+        clear = float(np.min(d[far] - self._radii[far] - self.r_truck, initial=np.inf))
+        near = [self.obs[i] for i in np.flatnonzero(~far)]
         for name, poly_V, is_fork in self.parts:
             if not near:
                 break
@@ -137,19 +157,40 @@ class ContactChecker:
             for o in near:
                 if is_fork and o.label.startswith("pallet") and not o.fork_height:
                     continue  # boards are above/below the blades
-                if convex_polygons_intersect(poly, o.poly):
+                g = separation(poly, o.poly)
+                clear = min(clear, g)
+                if g <= 0.0 and convex_polygons_intersect(poly, o.poly):
                     return {"time": float(t), "kind": str(FailureCause.COLLISION),
                             "part": name, "object": o.label,
-                            "where": [float(v) for v in poly.mean(axis=0)]}
+                            "where": [float(v) for v in poly.mean(axis=0)]}, 0.0
         for i, poly_W, c, r in self.others:
-            if np.hypot(*(c - p)) > r + self.r_truck:
+            dc = float(np.hypot(*(c - p)))
+            if dc > r + self.r_truck:
+                clear = min(clear, dc - r - self.r_truck)
                 continue
             for k, f in enumerate(self.forks):
-                if convex_polygons_intersect(X_WV @ f, poly_W):
+                g = separation(X_WV @ f, poly_W)
+                clear = min(clear, g)
+                if g <= 0.0 and convex_polygons_intersect(X_WV @ f, poly_W):
                     return {"time": float(t), "kind": str(FailureCause.WRONG_PALLET),
                             "part": f"fork{k}", "object": f"pallet:{i}",
-                            "where": [float(v) for v in (X_WV @ f).mean(axis=0)]}
-        return None
+                            "where": [float(v) for v in (X_WV @ f).mean(axis=0)]}, 0.0
+        return None, clear
+
+
+def separation(a: np.ndarray, b: np.ndarray) -> float:
+    """A lower bound (m) of the distance between two convex polygons (k, 2): their largest
+    gap along the unit edge normals of both (<= 0 when the projections overlap on every
+    normal; the contact itself is decided by ``convex_polygons_intersect``)."""
+    best = -np.inf
+    for poly in (a, b):
+        e = np.roll(poly, -1, axis=0) - poly
+        n = np.stack([-e[:, 1], e[:, 0]], axis=1)
+        n /= np.maximum(np.hypot(n[:, 0], n[:, 1]), 1e-12)[:, None]
+        pa, pb = a @ n.T, b @ n.T
+        best = max(best, float(np.max(np.maximum(pb.min(axis=0) - pa.max(axis=0),
+                                                 pa.min(axis=0) - pb.max(axis=0)))))
+    return best
 
 
 def first_contact(scene: Scene, spec: VehicleSpec, times: np.ndarray,
