@@ -7,7 +7,10 @@ target, or refuses safely with a typed reason. Prints the Meshcat URL (unless
 ``--no-meshcat``), then a summary whose first line is DOCKED / REFUSED (reason) / FAILED
 (cause). ``--json`` prints one JSON document on stdout (the human text goes to stderr).
 Solve budgets are deterministic (iteration counts, modelled time) unless
-``--realtime-budget``. Exit status: 0 docked, 1 refused or failed, 2 bad input.
+``--realtime-budget``. ``--bag run.mcap|run.bag|DIR`` records the run as a ROS log (scans,
+odometry, tf, plans, setpoints, detections; images with ``--camera``: sim.io.taps) and
+``--can virtual`` streams the setpoints as DBC frames on a python-can bus at the controller's
+rate (sim.io.can). Exit status: 0 docked, 1 refused or failed, 2 bad input.
 """
 
 from __future__ import annotations
@@ -54,6 +57,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print the summary as one JSON document on stdout")
     p.add_argument("--wait", action="store_true",
                    help="keep Meshcat serving after the run until Enter is pressed")
+    p.add_argument("--bag", default=None, help="record the run as a ROS log: .mcap, .bag "
+                   "(ROS 1) or a ROS 2 bag directory")
+    p.add_argument("--can", default=None, metavar="INTERFACE[:CHANNEL]",
+                   help="stream the setpoints as CAN frames on a python-can bus (e.g. "
+                        "'virtual', 'virtual:mychannel', 'socketcan:vcan0'), paced to the "
+                        "wall clock")
+    p.add_argument("--can-dbc", default=None,
+                   help="DBC of the frames (default models/data/rlpf_dock_setpoints.dbc)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
@@ -131,6 +142,12 @@ def run(args: argparse.Namespace) -> int:
         outs += [Path(args.export)] + ([] if args.export.endswith(".json")
                                        else [sidecar_path(args.export)])
     check_writable(outs, args.force)
+    if args.can_dbc is not None and args.can is None:
+        raise RlpfDockError("--can-dbc goes with --can")
+    if args.bag is not None:
+        from sim.io.rosbag import LogWriter
+
+        LogWriter(args.bag, args.force)  # the name and an existing output, before the run
     cfg, run_cfg, scenario = setup_run(args)
     meshcat = None
     if not args.no_meshcat:
@@ -142,11 +159,16 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime and args.camera:
         print("note: --camera renders every frame; the run may be much slower than real "
               "time", file=human, flush=True)
-    loop = build_closed_loop(scenario, cfg.controller, run_cfg, meshcat=meshcat)
-    bar = progress_bar()
-    res = run_closed_loop(loop, realtime=args.realtime, progress=bar)
-    if bar is not None:
-        sys.stderr.write("\n")
+    with _Taps(args, run_cfg) as taps:
+        loop = build_closed_loop(scenario, cfg.controller, run_cfg, meshcat=meshcat,
+                                 taps=taps.hook)
+        taps.bind(loop)
+        bar = progress_bar()
+        res = run_closed_loop(loop, realtime=args.realtime, progress=bar)
+        if bar is not None:
+            sys.stderr.write("\n")
+    for line in taps.lines:
+        print(line, file=human)
     summ = res.summary()
     if args.json:
         print(dumps(summ))
@@ -162,6 +184,60 @@ def run(args: argparse.Namespace) -> int:
     if args.wait and meshcat is not None and sys.stdin.isatty():
         input("Meshcat is still serving; press Enter to quit. ")
     return 0 if res.outcome.success else 1
+
+
+class _Taps:
+    """The --bag recorder and --can streamer of a run (a context manager: the log is renamed
+    into place and the bus shut down at the end; a failed run leaves no log)."""
+
+    def __init__(self, args: argparse.Namespace, run_cfg):
+        self.args, self.run_cfg = args, run_cfg
+        self.hook, self.lines = None, []
+        self.writer = self.recorder = self.streamer = None
+
+    def __enter__(self) -> _Taps:
+        from models.scanner import load_scanner
+        from sim.closed_loop.controller import CONTROL_RATE_HZ
+        from sim.io.taps import BagRecorder, CanSink, closed_loop_taps
+
+        sinks = []
+        if self.args.can is not None:
+            from sim.io.can import CanStreamer, load_codec
+
+            self.streamer = CanStreamer(load_codec(self.args.can_dbc), self.args.can)
+            sinks.append(CanSink(self.streamer))
+        if self.args.bag is not None:
+            from sim.io.rosbag import LogWriter
+
+            self.writer = LogWriter(self.args.bag, self.args.force).__enter__()
+            self.recorder = BagRecorder(self.writer, None)
+            sinks.append(self.recorder)
+        if sinks:
+            self.hook = closed_loop_taps(sinks, 1.0 / CONTROL_RATE_HZ,
+                                         load_scanner(self.run_cfg.scanner))
+        return self
+
+    def bind(self, loop) -> None:
+        """The mounting of the laser (and camera) of the built loop, for the log's tf."""
+        if self.recorder is not None:
+            self.recorder.X_VL = loop.X_VL
+            if loop.camera is not None:
+                self.recorder.X_LC = loop.camera.renderer.spec.X_LC()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            if self.writer is not None:
+                self.writer.__exit__(exc_type, exc, tb)
+                if exc_type is None:
+                    c = self.recorder.counts
+                    self.lines.append(f"wrote {self.args.bag}: {c['scans']} scans, "
+                                      f"{c['images']} images, {c['ticks']} setpoints and "
+                                      f"odometry samples, {c['plans']} plans, "
+                                      f"{c['detections']} detections")
+        finally:
+            if self.streamer is not None:
+                self.streamer.close()
+                self.lines.append(self.streamer.summary())
 
 
 def _f(v, fmt: str, unit: str = "") -> str:

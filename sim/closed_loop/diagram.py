@@ -115,8 +115,9 @@ def verdict_line(o: DockingOutcome, stats: dict) -> str:
 
 def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None = None,
                       run: RunConfig | None = None, *, meshcat=None,
-                      planner=None) -> ClosedLoop:
-    """The Diagram of one closed-loop run (not yet simulated)."""
+                      planner=None, taps=None) -> ClosedLoop:
+    """The Diagram of one closed-loop run (not yet simulated). ``taps(builder, systems)``
+    may add recorders of the run before it is built (sim.io.taps: simulate --bag, --can)."""
     ctrl = (ctrl or ControllerConfig()).validate()
     run = run or RunConfig()
     spec = apply_vehicle_overrides(load_vehicle(run.vehicle), run.vehicle_overrides)
@@ -178,6 +179,9 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
         b.Connect(laser.GetOutputPort("scan"), viz.GetInputPort("scan"))
         b.Connect(filt.GetOutputPort("pallet_estimate"), viz.GetInputPort("pallet_estimate"))
         b.Connect(ctl.GetOutputPort("status"), viz.GetInputPort("controller_status"))
+    if taps is not None:
+        taps(b, {"laser": laser, "odometry": odo, "camera": cam_sys, "perception": perc,
+                 "controller": ctl})
     diagram = b.Build()
     diagram.set_name("closed_loop_docking")
     return ClosedLoop(diagram, plant, laser, odo, perc, filt, ctl, loggers, scenario, spec,

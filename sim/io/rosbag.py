@@ -483,6 +483,8 @@ def copy_log(reader, writer: LogWriter, path: Path, skip: tuple[str, ...] = ()) 
         if c.topic not in conns and c.topic not in skip:
             conns[c.topic] = writer.add(c.topic, c.msgtype, reader.typestore)
     n = 0
+    if not conns:  # (no connections would read every topic)
+        return n
     errors = _parse_errors()
     it = reader.messages(connections=[c for c in reader.connections if c.topic in conns])
     while True:
