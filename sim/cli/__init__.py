@@ -29,6 +29,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "campaign": ("sim.cli.campaign", "run a campaign of scenarios"),
     "bench": ("sim.cli.bench", "benchmarks that print their figures"),
     "export": ("sim.cli.export", "export steer profiles"),
+    "calibrate": ("sim.cli.calibrate", "LRF-camera calibration from checkerboard captures"),
 }
 
 
