@@ -12,6 +12,11 @@ class ConfigError(RlpfDockError, ValueError):
     """A finder parameter out of its meaningful range."""
 
 
+ACCURACY_SIGMAS = 2.0  # promised accuracy / predicted sd of an accepted pose (max_sd_*); 3
+#   sigma was measured too (as-built, tuning seeds): S300 61 % found and 0 poses beyond
+#   3 cm / 1 deg, the 0.25 deg log profile 89 % and 1: the trade-off is in the closing note
+
+
 @dataclass(frozen=True)
 class FinderConfig:
     """Parameters of :class:`rlpf.finder.PalletFinder`.
@@ -55,8 +60,11 @@ class FinderConfig:
     #   the entry face (middle/rear blocks seen through the openings, block sides): the front
     #   face alone is three boxes, which block-like clutter can imitate. 0 = the paper's gate.
     min_simulated_points: int = 6  # a fitted pallet seen by fewer beams is rejected
-    max_sd_xy: float = 0.02  # m: a fit more uncertain than this (1 sigma) is rejected
-    max_sd_yaw_deg: float = 0.75  # deg, likewise
+    # a fit whose predicted 1 sigma (design and block tolerances marginalized) exceeds the
+    # accuracy a detection promises (issue #11: none beyond 3 cm / 1 deg accepted) divided by
+    # ACCURACY_SIGMAS is rejected as too uncertain
+    max_sd_xy: float = 0.03 / ACCURACY_SIGMAS  # m
+    max_sd_yaw_deg: float = 1.0 / ACCURACY_SIGMAS  # deg
     max_view_angle_deg: float = 60.0  # a geometric sanity cap: whether an oblique face is
     #   good enough is decided by the predicted accuracy (max_sd_xy, max_sd_yaw_deg)
     # the scan plane is a height band (mounting, pitch and roll on an uneven floor): at range

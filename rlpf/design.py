@@ -17,7 +17,7 @@ import numpy as np
 from models.frames import Pose2
 from models.pallet import PalletModel, rectangles_to_segments
 from models.pallet_family import BANK_STEPS, SEARCHED, FamilyFace
-from rlpf.fit import robust_cost, robust_costs
+from rlpf.fit import robust_cost, robust_costs_grid
 from rlpf.geometry import (
     model_segments_P,
     predicted_ranges,
@@ -27,6 +27,9 @@ from rlpf.geometry import (
 )
 
 SEARCH_SWEEPS = 2  # coordinate-search sweeps over the searched parameters
+# (m along the face, rad) offsets of the pose tried with each bank trial; a yaw grid of
+# +-0.5 deg as well was tried: 2 fewer accepted, no fewer outliers, 3x the cost (S300, as-built)
+SHIFT_GRID = tuple((dy, 0.0) for dy in (0.0, -0.015, 0.015, -0.03, 0.03))
 COMPASS_FRACTIONS = (0.5, 0.25)  # compass steps after the bank, in bank steps
 SEGMENT_CACHE = 20000  # designs whose block outlines are kept (the bank has 5^5 = 3125)
 AFFINE_TOLERANCE = 1e-9  # m, the affine outline map against the direct construction
@@ -152,25 +155,29 @@ class DesignSpace:
         return float(min(widths)), float(max(widths))
 
     def estimate(self, X_LP: Pose2, design: Design, ranges: np.ndarray, angles: np.ndarray,
-                 scale: float) -> tuple[Design, float]:
-        """Coordinate search of the design at pose X_LP on the beam-range cost (width
-        ``scale`` m); returns the best design and its cost. Ties keep the current value."""
+                 scale: float) -> tuple[Design, float, Pose2]:
+        """Coordinate search of the design near pose X_LP on the beam-range cost (width
+        ``scale`` m): every trial design is tried at the pose shifted along the face by
+        ``SHIFT_GRID`` (a block's width trades against the face's position, so a design change
+        needs its shift to show its worth). Returns the best design, its cost and the pose it
+        was found at. Ties keep the current value (and pose)."""
         if self.family is None:
-            return design, float("nan")
+            return design, float("nan"), X_LP
         usable = ~np.isnan(ranges)
         idx = sector(self.segments(self.template_model_design()), X_LP, angles, usable)
         if len(idx) < 3:
-            return design, float("nan")
+            return design, float("nan"), X_LP
         a, r = angles[idx], np.where(np.isnan(ranges[idx]), np.inf, ranges[idx])
-        x = X_LP.to_array()
         cur = dict(design) or {k: self.family.family.ranges[k].nominal for k in SEARCHED}
-        best = robust_cost(x, self.segments(_key(cur)), a, r, scale)
+        best = robust_cost(X_LP.to_array(), self.segments(_key(cur)), a, r, scale)
         values = self.family.bank_values()
+        X = X_LP
         for _ in range(SEARCH_SWEEPS):
             changed = False
             for k in SEARCHED:
-                trials = [{**cur, k: v} for v in values[k] if v != cur[k]]
-                cur, best, better = self._best_of(trials, cur, best, x, a, r, scale)
+                trials = [cur] + [{**cur, k: v} for v in values[k] if v != cur[k]]
+                cur, X, best, better = self._best_of(trials, cur, X, best, a, r, scale,
+                                                     SHIFT_GRID)
                 changed |= better
             if not changed:
                 break
@@ -182,21 +189,23 @@ class DesignSpace:
                 vs = {round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
                       for v in (cur[k] - step, cur[k] + step)} - {cur[k]}
                 trials = [{**cur, k: v} for v in sorted(vs)]
-                cur, best, _ = self._best_of(trials, cur, best, x, a, r, scale)
-        return _key(cur), best
+                cur, X, best, _ = self._best_of(trials, cur, X, best, a, r, scale,
+                                                ((0.0, 0.0),))
+        return _key(cur), best, X
 
-    def _best_of(self, trials: list[dict], cur: dict, best: float, x, a, r, scale
-                 ) -> tuple[dict, float, bool]:
-        """The trial design of lowest cost if it beats ``best`` (the first of equals), in one
-        batched cast; else the current one."""
+    def _best_of(self, trials: list[dict], cur: dict, X: Pose2, best: float, a, r, scale,
+                 shifts: tuple[tuple[float, float], ...]) -> tuple[dict, Pose2, float, bool]:
+        """The trial design and shift along the face of lowest cost if it beats ``best`` (the
+        first of equals: earlier trials, then smaller shifts), in one batched cast; else the
+        current design and pose."""
         if not trials:
-            return cur, best, False
-        segs = self.segments_of(trials)
-        costs = robust_costs(x, segs, a, r, scale)
-        j = int(np.argmin(costs))
-        if costs[j] < best - 1e-9:
-            return trials[j], float(costs[j]), True
-        return cur, best, False
+            return cur, X, best, False
+        poses = np.array([(X @ Pose2(0.0, dy, dyaw)).to_array() for dy, dyaw in shifts])
+        costs = robust_costs_grid(poses, self.segments_of(trials), a, r, scale)
+        j, k = np.unravel_index(int(np.argmin(costs)), costs.shape)
+        if costs[j, k] < best - 1e-9:
+            return trials[j], Pose2(*poses[k]), float(costs[j, k]), True
+        return cur, X, best, False
 
     def template_model_design(self) -> Design:
         return () if self.family is None else _key({
@@ -237,7 +246,7 @@ def _joint_jacobian(space: DesignSpace, cur: dict, X_LP: Pose2, a: np.ndarray, r
     if not keys or ok.sum() < 3:
         return None
     J_p = range_jacobian(segs, X_LP, a[ok], hit[ok])
-    return e[ok], J_p, np.stack(cols, axis=1)[ok], keys
+    return e[ok], J_p, np.stack(cols, axis=1)[ok], keys, hit[ok], a[ok]
 
 
 def _prior(space: DesignSpace, keys: list[str]) -> np.ndarray:
@@ -306,7 +315,7 @@ def polish(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
         jac = _joint_jacobian(space, cur, X_LP, a, r, scale)
         if jac is None:
             break
-        e, J_p, J_d, keys = jac
+        e, J_p, J_d, keys, _, _ = jac
         J = np.hstack([J_p, J_d])
         H, g = J.T @ J * w, J.T @ e * w
         segs = space.segments(_key(cur))
@@ -355,17 +364,21 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
                                ranges: np.ndarray, angles: np.ndarray, range_sigma: float,
                                scale: float, info_pose: np.ndarray
                                ) -> tuple[np.ndarray, dict[str, float]]:
-    """Covariance (3x3) of the pose with the design parameters marginalized out, and the
-    variance (m^2) of each searched design parameter (empty when there is none).
+    """Covariance (3x3) of the pose with the design parameters and the block tolerances
+    marginalized out, and the variance (m^2) of each searched design parameter (empty when
+    there is none).
 
-    The joint information on (pose, searched design parameters): the beams on block faces
-    (range Jacobian; in the design by central differences of ``FD_STEP``), the silhouette
-    corners (bearing Jacobian; a corner moves with the design too: an opening's edge is a block
-    width away from the pallet's side), and the family's range of each parameter as its prior,
-    a uniform of variance (hi - lo)^2 / 12. The pose covariance is the inverse of the Schur
-    complement: a pose that trades off against a block's size (a face's position against its
-    blocks' widths) is reported as uncertain. ``info_pose`` (the fit's pose information) is
-    used where there is no design to marginalize (a drawing, or too few beams)."""
+    The joint information on (pose, searched design parameters, the offset of every block side
+    seen along its normal): the beams on block faces (range Jacobian; in the design by central
+    differences of ``FD_STEP``), the silhouette corners (bearing Jacobian; a corner moves with
+    the design too: an opening's edge is a block width away from the pallet's side), the
+    family's range of each parameter as its prior, a uniform of variance (hi - lo)^2 / 12, and
+    the family's ``block_tolerance`` (1 sigma) as the prior of each side's offset: the beams on
+    one block face share its offset, so more beams do not average it away. The pose covariance
+    is the inverse of the Schur complement: a pose that trades off against a block's size (a
+    face's position against its blocks' widths) or against the blocks' misalignment is
+    reported as uncertain. ``info_pose`` (the fit's pose information) is used where there is
+    no design to marginalize (a drawing, or too few beams)."""
     if space.family is None or not design:
         return np.linalg.inv(info_pose), {}
     a, r = _beams(space, design, X_LP, ranges, angles)
@@ -373,20 +386,71 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
     jac = _joint_jacobian(space, cur, X_LP, a, r, scale)
     if jac is None:
         return np.linalg.inv(info_pose), {}
-    _, J_p, J_d, keys = jac
-    w = 1.0 / max(range_sigma, 1e-4) ** 2
-    H = np.hstack([J_p, J_d]).T @ np.hstack([J_p, J_d]) * w
-    H[3:, 3:] += _prior(space, keys)
+    _, J_p, J_d, keys, hit, a_ok = jac
     segs = space.segments(design)
+    sides = _seen_sides(hit, silhouette_corners(segs, X_LP, angles))
+    w = 1.0 / max(range_sigma, 1e-4) ** 2
+    J = np.hstack([J_p, J_d, _side_range_columns(segs, X_LP, a_ok, hit, sides)])
+    H = J.T @ J * w
+    nd = len(keys)
+    H[3:3 + nd, 3:3 + nd] += _prior(space, keys)
+    tol = max(space.family.family.block_tolerance, MIN_SIDE_TOLERANCE)
+    H[3 + nd:, 3 + nd:] += np.eye(len(sides)) / tol**2
     sc = silhouette_corners(segs, X_LP, angles)
     if sc is not None:
         sil, g_p, d_dp, w_b = sc
-        G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp)])
+        G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp),
+                       _side_corner_columns(segs, X_LP, sil, d_dp, sides)])
         H += G.T @ G * w_b
     A, B, D = H[:3, :3], H[:3, 3:], H[3:, 3:]
     cov = np.linalg.inv(H + 1e-12 * np.eye(len(H)))
     var = {k: float(cov[3 + j, 3 + j]) for j, k in enumerate(keys)}
     return np.linalg.inv(A - B @ np.linalg.solve(D, B.T)), var
+
+
+MIN_SIDE_TOLERANCE = 1e-4  # m, floor of a side's offset prior (a family of exact blocks)
+
+
+def _seen_sides(hit: np.ndarray, sc) -> np.ndarray:
+    """Outline segments (block sides) that beams hit or whose corners are silhouettes: each
+    silhouette corner (the start of segment j) lies on side j and on the side before it in the
+    same rectangle (4 segments per block, ``rectangles_to_segments``)."""
+    seen = set(int(j) for j in hit)
+    if sc is not None:
+        for j in sc[0]:
+            seen |= {int(j), int(4 * (j // 4) + (j - 1) % 4)}
+    return np.array(sorted(seen), dtype=int)
+
+
+def _side_normals_L(segs: np.ndarray, X_LP: Pose2, sides: np.ndarray) -> np.ndarray:
+    e = segs[sides, 1] - segs[sides, 0]
+    n_P = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1, keepdims=True)
+    return n_P @ X_LP.rotation().T
+
+
+def _side_range_columns(segs: np.ndarray, X_LP: Pose2, a: np.ndarray, hit: np.ndarray,
+                        sides: np.ndarray) -> np.ndarray:
+    """d range / d (offset of each side along its outward normal), (beams, sides): a beam
+    along unit d meets the moved line n . p = c + delta at r = (c + delta) / (n . d)."""
+    n_L = _side_normals_L(segs, X_LP, sides)
+    col = {int(j): k for k, j in enumerate(sides)}
+    out = np.zeros((len(a), len(sides)))
+    k = np.array([col[int(j)] for j in hit], dtype=int)
+    nd = n_L[k, 0] * np.cos(a) + n_L[k, 1] * np.sin(a)
+    out[np.arange(len(a)), k] = 1.0 / nd
+    return out
+
+
+def _side_corner_columns(segs: np.ndarray, X_LP: Pose2, sil: np.ndarray, d_dp: np.ndarray,
+                         sides: np.ndarray) -> np.ndarray:
+    """d bearing / d side offset (corners, sides): a corner moves with both of its sides."""
+    n_L = _side_normals_L(segs, X_LP, sides)
+    col = {int(j): k for k, j in enumerate(sides)}
+    out = np.zeros((len(sil), len(sides)))
+    for i, j in enumerate(sil):
+        for side in (int(j), int(4 * (j // 4) + (j - 1) % 4)):
+            out[i, col[side]] = d_dp[i] @ n_L[col[side]]
+    return out
 
 
 @dataclass

@@ -689,11 +689,11 @@ class PalletFinder:
         fit = refine(space.segments(design), ranges, angles, X0, sigma, coarse_scales=(),
                      final_scale=scale, max_evals=cfg.fit_max_evals)
         for _ in range(cfg.design_rounds):
-            new, _ = space.estimate(fit.X_LP, design, ranges, angles, scale)
-            if new == design:
+            new, _, X = space.estimate(fit.X_LP, design, ranges, angles, scale)
+            if new == design and X == fit.X_LP:
                 break
             design = new
-            fit = refine(space.segments(design), ranges, angles, fit.X_LP, sigma,
+            fit = refine(space.segments(design), ranges, angles, X, sigma,
                          coarse_scales=(), final_scale=scale, max_evals=cfg.fit_max_evals)
         X, polished = polish(space, design, fit.X_LP, ranges, angles, sigma, scale)
         moved = np.hypot(X.x - fit.X_LP.x, X.y - fit.X_LP.y)

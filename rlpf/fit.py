@@ -69,6 +69,16 @@ def robust_costs(x: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float
     return np.mean(1.0 - np.exp(-0.5 * (e / s) ** 2), axis=1)
 
 
+def robust_costs_grid(poses: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float
+                      ) -> np.ndarray:
+    """``robust_cost`` of D designs (D, m, 2, 2) at K poses (K, 3: x, y, yaw): (D, K)."""
+    if kernels.ENABLED:
+        return kernels.robust_costs_grid(_f64(segments_P), poses, _f64(angles), _f64(ranges),
+                                         s)
+    return np.stack([[robust_cost(x, sg, angles, ranges, s) for x in poses]
+                     for sg in segments_P])
+
+
 def chamfer_cost(x: np.ndarray, segments_P, angles, points: np.ndarray, tree: cKDTree,
                  s: float) -> float:
     """Two-way bounded chamfer cost between the real points and the model at pose x."""

@@ -114,6 +114,18 @@ def _costs_designs(segs, x, y, yaw, angles, ranges, s, out):
         out[d] = _robust(ranges, rh, s)
 
 
+@_jit
+def _costs_grid(segs, poses, angles, ranges, s, out):
+    """Robust cost of D designs (D, m, 2, 2) at K poses (K, 3): into out (D, K)."""
+    n = angles.shape[0]
+    rh = np.empty(n)
+    hit = np.empty(n, dtype=np.int64)
+    for d in range(segs.shape[0]):
+        for k in range(poses.shape[0]):
+            _ranges(segs[d], poses[k, 0], poses[k, 1], poses[k, 2], angles, rh, hit)
+            out[d, k] = _robust(ranges, rh, s)
+
+
 def ranges(segs: np.ndarray, x: float, y: float, yaw: float, angles: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
     """Compiled ``predicted_ranges``: (ranges (n,), hit segment (n,), -1 for none)."""
@@ -151,6 +163,14 @@ def robust_costs_poses(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
     """Robust cost of one design at K poses (K, 3: x, y, yaw of X_LP), (K,)."""
     out = np.empty(len(poses))
     _costs_poses(segs, np.ascontiguousarray(poses, dtype=float), angles, meas, float(s), out)
+    return out
+
+
+def robust_costs_grid(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
+                      meas: np.ndarray, s: float) -> np.ndarray:
+    """Robust cost of D designs (D, m, 2, 2) at K poses (K, 3), (D, K)."""
+    out = np.empty((segs.shape[0], len(poses)))
+    _costs_grid(segs, np.ascontiguousarray(poses, dtype=float), angles, meas, float(s), out)
     return out
 
 

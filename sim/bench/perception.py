@@ -291,7 +291,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     res["crlb-s300"] = cramer_rao("s300", 100 if quick else 500, seed)
     res["detection-s300"] = detection("s300", 60 if quick else 300, seed)
     res["detection-nanoscan3"] = detection("nanoscan3", 60 if quick else 300, seed)
-    for sensor in ("s300", "nanoscan3"):
+    for sensor in AS_BUILT_SENSORS:
         n = 40 if quick else 300
         res[f"as-built-tuning-{sensor}"] = as_built_detection(sensor, n, TUNING_SEEDS.start,
                                                               "seeds looked at while tuning")
@@ -302,6 +302,8 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     return 0
 
 
+# the data-sheet scanners, and the profile of the real-scan log of issue #11 (0.25 deg, 1 cm)
+AS_BUILT_SENSORS = ("s300", "nanoscan3", "warehouse-log-0.25deg")
 AS_BUILT_FINDER = ("block-1200x800-800", "block-1200x800-1200", "block-1200x1000-1000",
                    "block-1200x1000-1200")
 TUNING_SEEDS = range(0, 1000)  # as-built seeds looked at while tuning; the held-out set
