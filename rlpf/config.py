@@ -46,7 +46,8 @@ class FinderConfig:
     # refinement (direct search of the 2D block model)
     fit_coarse_scales: tuple[float, ...] = ()  # m, chamfer stages before the fine direct
     #   search; empty: the template pose is close enough. (0.3, 0.1) for rough initial poses.
-    fit_max_evals: int = 30  # Nelder-Mead evaluations; the Gauss-Newton polish follows
+    fit_max_evals: int = 30  # direct-search cost evaluations; the Gauss-Newton polish follows
+    fit_direct_search: str = "compass"  # or "nelder-mead" (scipy; rlpf.fit.direct_search)
     pcp_precheck: float = 0.7  # candidates explaining less than this at their template pose
     #   (with twice the coupling distance) are rejected without a fit
     # PCP validation gate
@@ -96,6 +97,9 @@ class FinderConfig:
             raise ConfigError(f"resolution must be in (0, 0.2] m, got {self.resolution}")
         if not 0 < self.pcp_ambiguous <= self.pcp_accept <= 1:
             raise ConfigError("need 0 < pcp_ambiguous <= pcp_accept <= 1")
+        if self.fit_direct_search not in ("compass", "nelder-mead"):
+            raise ConfigError(f"fit_direct_search must be 'compass' or 'nelder-mead', got "
+                              f"{self.fit_direct_search!r}")
         if self.roi_x[0] >= self.roi_x[1] or self.roi_y[0] >= self.roi_y[1]:
             raise ConfigError("region of interest: need min < max on each axis")
         if self.min_segments < 1 or self.hough_min_votes < 2:

@@ -648,7 +648,8 @@ class PalletFinder:
         sigma = self.sensor.noise.range_sigma
         return refine(self.spaces[c.pallet].segments(design), ctx.ranges, ctx.angles,
                       c.X_LP_init, sigma, coarse_scales=self.config.fit_coarse_scales,
-                      final_scale=max(3 * sigma, 0.015), max_evals=self.config.fit_max_evals)
+                      final_scale=max(3 * sigma, 0.015), max_evals=self.config.fit_max_evals,
+                      search=self.config.fit_direct_search)
 
     def _fit(self, c: Candidate, design: Design, ctx: ScanContext,
              starts: list[tuple[float, float]],
@@ -686,15 +687,16 @@ class PalletFinder:
         cfg = self.config
         sigma = self.sensor.noise.range_sigma
         scale = max(3 * sigma, 0.015)
+        budget = {"max_evals": cfg.fit_max_evals, "search": cfg.fit_direct_search}
         fit = refine(space.segments(design), ranges, angles, X0, sigma, coarse_scales=(),
-                     final_scale=scale, max_evals=cfg.fit_max_evals)
+                     final_scale=scale, **budget)
         for _ in range(cfg.design_rounds):
             new, _, X = space.estimate(fit.X_LP, design, ranges, angles, scale)
             if new == design and X == fit.X_LP:
                 break
             design = new
             fit = refine(space.segments(design), ranges, angles, X, sigma,
-                         coarse_scales=(), final_scale=scale, max_evals=cfg.fit_max_evals)
+                         coarse_scales=(), final_scale=scale, **budget)
         X, polished = polish(space, design, fit.X_LP, ranges, angles, sigma, scale)
         moved = np.hypot(X.x - fit.X_LP.x, X.y - fit.X_LP.y)
         if moved < cfg.polish_max_move and np.all(np.isfinite(X.to_array())):

@@ -95,14 +95,61 @@ def chamfer_cost(x: np.ndarray, segments_P, angles, points: np.ndarray, tree: cK
     return float(a_term.mean() + b_term.mean())
 
 
+DIRECT_SEARCHES = ("compass", "nelder-mead")
+XATOL, FATOL = 1e-3, 1e-4  # direct-search tolerances (m and rad; cost), scipy's names
+YAW_STEP0 = 0.02  # rad, first yaw step (simplex edge) of the direct search
+
+
+def direct_search(x0: np.ndarray, segments_P: np.ndarray, a: np.ndarray, r: np.ndarray,
+                  s: float, max_evals: int, search: str = "compass") -> tuple[np.ndarray, int]:
+    """Minimize ``robust_cost`` (width s) over the pose (x, y, yaw) from x0 within
+    ``max_evals`` cost evaluations; returns (pose, evaluations).
+
+    "nelder-mead": scipy's Nelder-Mead (the paper's direct search), first simplex edges
+    (s/2, s/2, YAW_STEP0). "compass": a compass search (Kolda, Lewis and Torczon, SIAM Review
+    45(3), 2003, Sec. 3): the 6 poses x +- h_i e_i in one compiled batched cast, a move to the
+    best that improves, else every step halved; same first steps and tolerances."""
+    h = np.array([0.5 * s, 0.5 * s, YAW_STEP0])
+    if search == "nelder-mead":
+        res = minimize(robust_cost, x0, args=(segments_P, a, r, s), method="Nelder-Mead",
+                       options={"initial_simplex": np.vstack([x0, x0 + np.diag(h)]),
+                                "xatol": XATOL, "fatol": FATOL, "maxfev": max_evals})
+        return res.x, int(res.nfev)
+    if search != "compass":
+        raise ValueError(f"unknown direct search {search!r}; known: {DIRECT_SEARCHES}")
+    x, f, evals = np.asarray(x0, dtype=float).copy(), robust_cost(x0, segments_P, a, r, s), 1
+    D = np.vstack([np.eye(3), -np.eye(3)])
+    while evals + len(D) <= max_evals and h.max() > XATOL:
+        P = x + D * h
+        c = robust_costs_poses(P, segments_P, a, r, s)
+        evals += len(D)
+        j = int(np.argmin(c))
+        if c[j] < f - FATOL * 1e-3:
+            x, f = P[j], float(c[j])
+        else:
+            h = h / 2
+    return x, evals
+
+
+def robust_costs_poses(poses: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float
+                       ) -> np.ndarray:
+    """``robust_cost`` of one design at K poses (K, 3): (K,)."""
+    if kernels.ENABLED:
+        return kernels.robust_costs_poses(_f64(segments_P), poses, _f64(angles), _f64(ranges),
+                                          s)
+    return np.array([robust_cost(x, segments_P, angles, ranges, s) for x in poses])
+
+
 def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_init: Pose2,
            range_sigma: float, coarse_scales: tuple[float, ...] = (0.05,),
            final_scale: float = 0.03,
-           max_evals: int = 400, gn_iterations: int = 4) -> FitResult:
+           max_evals: int = 400, gn_iterations: int = 4,
+           search: str = "compass") -> FitResult:
     """Fit the pallet (its block outlines ``segments_P`` in P) to one scan.
 
     ``ranges`` and ``angles`` are the whole scan (inf for no return, NaN beams are ignored);
-    ``X_init`` is the candidate pose X_LP; ``range_sigma`` is the scanner's noise (m).
+    ``X_init`` is the candidate pose X_LP; ``range_sigma`` is the scanner's noise (m);
+    ``search``: the direct search on the beam-range cost (``DIRECT_SEARCHES``).
     """
     usable = ~np.isnan(ranges)
     r_all = np.where(np.isnan(ranges), np.inf, ranges)
@@ -127,14 +174,9 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
     # direct search on the beam-range cost
     idx = sector(segments_P, Pose2(*x), angles, usable)
     if len(idx) >= 3:
-        a, r = angles[idx], r_all[idx]
-        s = final_scale
-        simplex = np.vstack([x, x + np.diag([0.5 * s, 0.5 * s, 0.02])])
-        res = minimize(robust_cost, x, args=(segments_P, a, r, s), method="Nelder-Mead",
-                       options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-4,
-                                "maxfev": max_evals})
-        evals += res.nfev
-        x = res.x
+        x, n = direct_search(x, segments_P, angles[idx], r_all[idx], final_scale, max_evals,
+                             search)
+        evals += n
     # Gauss-Newton with Cauchy weights on the beams the model explains
     idx = sector(segments_P, Pose2(*x), angles, usable)
     dtheta = float(np.median(np.diff(angles))) if len(angles) > 1 else 0.0

@@ -11,6 +11,7 @@ from models.frames import Pose2
 from models.pallet import load_pallet
 from models.scanner import load_scanner
 from rlpf import camera_consensus as cc
+from rlpf.config import FinderConfig
 from rlpf.finder import ACCEPTED, AMBIGUOUS, REJECTED, Candidate, PalletFinder
 from rlpf.laserscan import LaserScan
 from sim.camera import CameraRenderer
@@ -333,15 +334,21 @@ def test_candidate_straddling_two_pallets_of_the_bench_is_not_confirmed(renderer
     overlapped is then confirmed."""
     sc, scan, img = _bench_case("s300", 668, renderer)
     assert len(sc.pallets) == 2
-    finder = PalletFinder(["epal-800", "epal-1200", "gma-48x40-40"], "s300")
-    res = finder.find(scan, image=img, camera=CAM)
-    _no_false_positive(sc, res)
-    straddle = [c for c in res.candidates if c.X_LP is not None
-                and np.hypot(c.X_LP.x - 3.82, c.X_LP.y + 0.12) < 0.05]
-    assert straddle and straddle[0].status == REJECTED
-    assert "the boards over fork opening" in straddle[0].camera["reason"]
+    names = ["epal-800", "epal-1200", "gma-48x40-40"]
     left = sc.X_LP(1)
-    assert any(np.hypot(d.X_LP.x - left.x, d.X_LP.y - left.y) < 0.05 for d in res.detections)
+    # the laser's earlier accuracy gate (sd 0.75 deg) lets the straddler reach the
+    # camera; the default (0.5 deg) rejects it before (its yaw sd is 0.53 deg)
+    for cfg, by_camera in ((FinderConfig(max_sd_yaw_deg=0.75, max_sd_xy=0.02), True),
+                           (FinderConfig(), False)):
+        res = PalletFinder(names, "s300", cfg).find(scan, image=img, camera=CAM)
+        _no_false_positive(sc, res)
+        straddle = [c for c in res.candidates if c.X_LP is not None
+                    and np.hypot(c.X_LP.x - 3.82, c.X_LP.y + 0.12) < 0.05]
+        assert straddle and straddle[0].status == REJECTED
+        if by_camera:
+            assert "the boards over fork opening" in straddle[0].camera["reason"]
+        assert any(np.hypot(d.X_LP.x - left.x, d.X_LP.y - left.y) < 0.05
+                   for d in res.detections)
 
 
 def test_prepared_image_gives_the_same_verdict(pallet_case):
