@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections import Counter
 
@@ -21,6 +22,8 @@ from models.frames import Pose2, wrap_angle
 from models.pallet import load_pallet
 from models.raycast import NO_HIT
 from models.scanner import RangeNoise, load_scanner
+from rlpf import kernels
+from rlpf.config import FinderConfig
 from rlpf.finder import ACCEPTED, AMBIGUOUS, PalletFinder
 from rlpf.geometry import (
     model_segments_P,
@@ -283,6 +286,44 @@ def speed(quick: bool, seed: int) -> dict:
     return out
 
 
+def speed_peers(quick: bool, seed: int) -> dict:
+    """The hand-written fast paths beside their library peers, same scenes (S300, the
+    1200 x 800 family in an as-built world, one pallet), interleaved scene by scene: the
+    compiled casts (numba) against numpy, the batched compass search against scipy's
+    Nelder-Mead. Ratio = median time / median time of the default."""
+    spec = load_scanner("s300")
+    variants = {"default (compiled casts, compass)": (FinderConfig(), True),
+                "numpy casts (kernels off)": (FinderConfig(), False),
+                "scipy Nelder-Mead search": (FinderConfig(fit_direct_search="nelder-mead"),
+                                             True)}
+    finders = {k: PalletFinder(["block-1200x800-800"], spec, cfg)
+               for k, (cfg, _) in variants.items()}
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    found: Counter = Counter()
+    for j in range(10 if quick else 60):
+        rng = np.random.default_rng([seed, j, 5])
+        d = rng.uniform(2.0, 4.0)
+        X = Pose2(d, rng.uniform(-0.3, 0.3), np.radians(rng.uniform(-12, 12)))
+        sc = Scene("peers", [as_built_pallet(rng, "block-1200x800-800", X)],
+                   [box("wall", d + 2.5, 0, 0, 0.2, 12, 2)])
+        scan = LaserScan.from_spec(spec, sc.scan(spec, rng)[0])
+        for k, (_, compiled) in variants.items():
+            with contextlib.nullcontext() if compiled else kernels.disabled():
+                t = time.process_time()
+                res = finders[k].find(scan)
+                times[k].append(1e3 * (time.process_time() - t))
+            found[k] += any(np.hypot(q.X_LP.x - X.x, q.X_LP.y - X.y) < 0.03
+                            for q in res.detections)
+    ref = float(np.median(times[next(iter(variants))]))
+    rows = [[k, float(np.median(v)), pct(v, 99), float(np.median(v)) / ref, found[k]]
+            for k, v in times.items()]
+    table("Fast paths beside their peers (S300, as-built 1200 x 800, one pallet)",
+          ["finder", "median ms", "p99 ms", "ratio", "found"], rows,
+          "same scans, interleaved; the default is the fastest at equal detections")
+    return {r[0]: {"median_ms": r[1], "p99_ms": r[2], "ratio": r[3], "found": r[4]}
+            for r in rows}
+
+
 def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     res = {}
     for sensor in ("s300", "nanoscan3", "lms511"):
@@ -298,6 +339,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
         res[f"as-built-held-out-{sensor}"] = as_built_detection(sensor, n, HELD_OUT_SEED0,
                                                                 "held out")
     res["speed"] = speed(quick, seed)
+    res["speed-peers"] = speed_peers(quick, seed)
     write_json(out, res)
     return 0
 
