@@ -298,8 +298,10 @@ class CanStreamer:
     def summary(self) -> str:
         w = np.diff(self.wall_times)
         rate = f"{1.0 / np.median(w):.1f} Hz median" if len(w) else "n/a"
+        late = (f", {self.late} late (more than a cycle after their time: the simulation "
+                "behind real time)" if self.pace else " (not paced)")
         return (f"CAN: {self.count} {MESSAGE} frames on {self.interface}:{self.channel}, "
-                f"wall-clock rate {rate}, {self.late} late (the simulation behind real time)")
+                f"wall-clock rate {rate}{late}")
 
     def close(self) -> None:
         self.bus.shutdown()
