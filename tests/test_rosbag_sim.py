@@ -73,3 +73,47 @@ def test_the_log_holds_the_run(recorded, capsys):
     assert main(["simulate", "--no-meshcat", "--config-text", SHORT, "--bag",
                  str(log)]) == 2
     assert "exists" in capsys.readouterr().err
+
+
+class FakeTap:
+    """The inputs a TapSystem would hand its sinks at one tick."""
+
+    def __init__(self, **values):
+        self.values = values
+
+    def value(self, name, context):
+        return self.values.get(name)
+
+
+def test_recorder_writes_images_and_a_ros1_log_without_tf(tmp_path):
+    """The recorder's camera images (rgb8, paired back with the scans by stamp) and its ROS 1
+    output (no tf2_msgs in ROS 1's typestore: no /tf), without a simulation."""
+    from models.frames import Pose2
+    from models.scanner import load_scanner
+    from rlpf.laserscan import LaserScan
+    from sim.closed_loop.controller import ControllerState
+    from sim.closed_loop.perception import PerceptionOutput
+    from sim.io.rosbag import LogWriter, scans_with_images
+    from sim.io.taps import BagRecorder
+
+    spec = load_scanner("s300")
+    img = np.arange(48 * 64 * 3, dtype=np.uint32).astype(np.uint8).reshape(48, 64, 3)
+    for name in ("r.bag", "r.mcap"):
+        with LogWriter(tmp_path / name) as w:
+            rec = BagRecorder(w, Pose2(1.0, 0.0, 0.0))
+            for k in range(3):
+                t = 0.08 * k
+                scan = LaserScan.from_spec(spec, np.full(spec.num_beams, 3.0), stamp=t,
+                                           meta={"valid": True, "ids": np.zeros(1)})
+                tap = FakeTap(scan=scan, image={"image": img, "stamp": t},
+                              detections=PerceptionOutput(),
+                              estimated_state=np.zeros(11),
+                              setpoints=np.array([0.1, 0.0, 0.3, 0.0, 0.0]),
+                              status=ControllerState())
+                rec.tick(t, tap, None)
+        assert rec.counts["scans"] == 3 and rec.counts["images"] == 3
+        with AnyReader([tmp_path / name]) as r:
+            topics = {c.topic for c in r.connections}
+        assert ("/tf" in topics) == (name == "r.mcap") and "/odom" in topics
+        pairs = list(scans_with_images(tmp_path / name, "/scan", "/camera/image_raw"))
+        assert len(pairs) == 3 and all(np.array_equal(im.image, img) for _, im in pairs)
