@@ -77,17 +77,24 @@ def run(args: argparse.Namespace) -> int:
            "covariance": cov.tolist(), "out": args.out}
     if args.json:
         print(json.dumps(rep))
-        return 0
-    print(f"captures: {len(files)}, used {len(used)}; residual RMS {1e3 * res.rms_m:.2f} mm "
-          f"over {res.n_points} laser points on the boards")
-    for r in rejected:
-        print(f"  not used: {r}")
-    print(f"X_LC: xyz {np.round(X.translation(), 4).tolist()} m, rpy "
-          f"{np.round(np.degrees(rep['X_LC']['rpy']), 3).tolist()} deg")
-    print(f"  1-sigma: p_LC {np.round(1e3 * sd[:3], 2).tolist()} mm, rotation (in L) "
-          f"{np.round(np.degrees(sd[3:]), 3).tolist()} deg")
-    print("  covariance (p_LC m, rotation vector in L rad):")
-    for row in cov:
-        print("   " + " ".join(f"{v: .2e}" for v in row))
-    print(f"wrote {args.out} (detect --camera {args.out})")
+    else:
+        _print_report(rep)
     return 0
+
+
+def _print_report(rep: dict) -> None:
+    import numpy as np
+
+    print(f"captures: {rep['captures']}, used {len(rep['used'])}; residual RMS "
+          f"{1e3 * rep['rms_residual_m']:.2f} mm over {rep['n_points']} laser points on the "
+          "boards")
+    for r in rep["rejected"]:
+        print(f"  not used: {r}")
+    print(f"X_LC: xyz {np.round(rep['X_LC']['xyz'], 4).tolist()} m, rpy "
+          f"{np.round(np.degrees(rep['X_LC']['rpy']), 3).tolist()} deg")
+    print(f"  1-sigma: p_LC {np.round(1e3 * np.array(rep['sd_xyz_m']), 2).tolist()} mm, "
+          f"rotation (in L) {np.round(np.degrees(rep['sd_rotation_rad']), 3).tolist()} deg")
+    print("  covariance (p_LC m, rotation vector in L rad):")
+    for row in rep["covariance"]:
+        print("   " + " ".join(f"{v: .2e}" for v in row))
+    print(f"wrote {rep['out']} (detect --camera {rep['out']})")
