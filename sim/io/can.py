@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+import models
 from models.errors import OutputError, RlpfDockError
 
-DEFAULT_DBC = Path(__file__).resolve().parents[2] / "models" / "data" / "rlpf_dock_setpoints.dbc"
+DEFAULT_DBC = Path(models.__file__).resolve().parent / "data" / "rlpf_dock_setpoints.dbc"
 MESSAGE = "DockSetpoints"
 SIGNALS = ("SteerAngle", "SteerRate", "Speed", "Phase", "RollingCounter", "Checksum")
 LOG_SUFFIXES = (".asc", ".blf", ".log")
