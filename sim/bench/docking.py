@@ -34,38 +34,17 @@ N_FULL, N_QUICK = 100, 10
 def trial(seed: int, param_error: float = 0.2) -> dict:
     """One closed-loop run of the bench trial ``seed`` (its class: seed mod 5, see
     :func:`sim.closed_loop.scenario.bench_scenario`); JSON-friendly figures. The machine's
-    times are under ``machine`` (the rest reproduces: ``--seeds S`` gives the same line)."""
-    from models.vehicle import load_vehicle
-    from sim.closed_loop.config import ControllerConfig, RunConfig
-    from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
-    from sim.closed_loop.scenario import bench_class, bench_scenario
+    times are under ``machine`` (the rest reproduces: ``--seeds S`` gives the same line).
+    The runner and the record are the campaign's (:mod:`sim.campaign.trial`)."""
+    from sim.campaign.trial import bench_record, crash_record, run_docking
 
-    spec = load_vehicle("reference-forklift")
-    sc = bench_scenario(seed, spec)
-    cls = bench_class(seed)
     try:
-        loop = build_closed_loop(sc, ControllerConfig(),
-                                 RunConfig(seed=seed, param_error=param_error))
-        res = run_closed_loop(loop)
+        sc, cls, res, _ = run_docking("docking-bench", seed, param_error=param_error)
     except Exception as e:  # noqa: BLE001 -- a crash is a failed trial, reported
-        return {"seed": seed, "class": cls, "success": False, "verdict": "FAILED",
-                "cause": "crash", "error": f"{type(e).__name__}: {e}",
-                "scenario": sc.description}
-    s = res.summary()
-    rs = [r for _, r in res.controller.results]
-    return {"seed": seed, "class": cls, "scenario": sc.description, "success": s["success"],
-            "verdict": s["verdict"], "cause": s["cause"], "refusal": s["refusal"],
-            "line": s["line"], "contact": s["contact"], "reasons": s["reasons"],
-            "lat_ins": s["lateral_at_insertion_mm"], "head_ins": s["heading_at_insertion_deg"],
-            "lat_end": s["lateral_error_mm"], "head_end": s["heading_error_deg"],
-            "dock_time": s["docked_time_s"], "sim_time": s["time_s"],
-            "compute": [r["compute_time"] for r in rs], "cpu": [r["cpu_time"] for r in rs],
-            "at_rest": [bool(r["at_rest"]) for r in rs], "warm": [bool(r["warm"]) for r in rs],
-            "retry": [bool(r["retry"]) for r in rs],
-            "nlp": [r["method"] not in ("", "ipm") for r in rs],
-            "plans": s["plans"], "backoffs": s["backoffs"], "replans": s["replans"],
-            "failed": s["replans_failed"], "period_ms": s["replan_period_ms"],
-            "events": s["deciding_events"][:40], "wall": s["machine"]["wall_time_s"]}
+        from sim.closed_loop.scenario import bench_class
+
+        return crash_record(seed, bench_class(seed), f"bench trial {seed}", e)
+    return bench_record(seed, cls, sc, res)
 
 
 def catalogue_trial(name: str, seed: int = 0, param_error: float = 0.1) -> dict:

@@ -18,9 +18,13 @@ class CameraSystem(LeafSystem):
     (H, W, 3), 'stamp' s, 'X_WL'). Rate: the camera's ``frame_rate_hz`` (or ``rate_hz``)."""
 
     def __init__(self, scene: Scene, camera: str, X_VL: Pose2, seed: int = 0,
-                 rate_hz: float | None = None):
+                 rate_hz: float | None = None, faults=None):
+        """``faults``: a :class:`sim.closed_loop.faults.FaultPlan` (image lost, black or
+        saturated in its window)."""
         super().__init__()
         from sim.camera import CameraRenderer
+
+        self.faults = faults
 
         self.set_name("camera")
         self.scene, self.X_VL = scene, X_VL
@@ -37,6 +41,11 @@ class CameraSystem(LeafSystem):
         z = self.get_input_port(0).Eval(context)
         X_WL = Pose2(float(z[X]), float(z[Y]), float(z[PSI])) @ self.X_VL
         img = self.renderer.render(self.scene, X_WL, rng=self._rng)
+        if self.faults is not None:
+            img = self.faults.camera_image(img, float(context.get_time()))
+            if img is None:  # lost: no image (perception on the laser alone)
+                state.get_mutable_abstract_state(int(self._img)).set_value({})
+                return
         state.get_mutable_abstract_state(int(self._img)).set_value(
             {"image": img, "stamp": float(context.get_time()), "X_WL": X_WL.to_array()})
         self.count += 1

@@ -183,11 +183,13 @@ class DockingController(LeafSystem):
 
     def __init__(self, spec: VehicleSpec, params: VehicleParams, cfg: ControllerConfig,
                  planner: DockingPlanner | None = None, X_VL: Pose2 | None = None,
-                 target_size: tuple[float, float] = (1.2, 0.8)):
+                 target_size: tuple[float, float] = (1.2, 0.8), faults=None):
         """``X_VL``: the laser's mounting (for the ``scan`` input); ``target_size``: length
-        and width (m) of the target pallet type (its own returns are not obstacles)."""
+        and width (m) of the target pallet type (its own returns are not obstacles);
+        ``faults``: a :class:`sim.closed_loop.faults.FaultPlan` (a failing solver)."""
         super().__init__()
         self.set_name("docking_controller")
+        self.faults = faults
         self.spec, self.params, self.cfg = spec, params, cfg.validate()
         self.planner = planner or DockingPlanner(spec, params, cfg)
         self.dt = 1.0 / CONTROL_RATE_HZ
@@ -388,7 +390,7 @@ class DockingController(LeafSystem):
                 return  # no plan yet: wait (braking) before the next cold attempt
             s.last_cold = t
             at_rest = abs(z[U]) < 0.05
-            res = self.planner.plan(rest_state(z) if at_rest else z, X_OP, warm=False)
+            res = self._plan(t, rest_state(z) if at_rest else z, X_OP, warm=False)
             res.at_rest = at_rest
             if not at_rest:
                 self._judge_budget(res)
@@ -419,7 +421,7 @@ class DockingController(LeafSystem):
         limit = min(cfg.warm_time_limit, budget)
         if cfg.deterministic:
             limit += max(cfg.max_pending - s.pending, 0) * self.replan_period
-        res = self.planner.plan(self._start_state(s, z, t), X_OP, time_limit=limit)
+        res = self._plan(t, self._start_state(s, z, t), X_OP, time_limit=limit)
         if res.compute_time > self.replan_period:
             s.busy_until = t + res.compute_time - self.replan_period  # the solver was busy
         if res.deterministic and res.ok and res.compute_time > budget and \
@@ -433,7 +435,7 @@ class DockingController(LeafSystem):
                 s.traj.T - s.tau(t) > cfg.switch_on_failure and left > 0.25 * budget:
             # far from the end (the estimate moved, the warm start is poor): one cold
             # solve in what is left of the budget (its checks included)
-            cold = self.planner.plan(z, X_OP, warm=False, time_limit=left - (
+            cold = self._plan(t, z, X_OP, warm=False, time_limit=left - (
                 cfg.plan_check_time if res.deterministic else 0.0))
             for k in ("solve_time", "cpu_time", "model_time", "iterations"):
                 setattr(cold, k, getattr(cold, k) + getattr(res, k))
@@ -441,6 +443,25 @@ class DockingController(LeafSystem):
             res = cold
         self._judge_budget(res)
         return res
+
+    def _plan(self, t: float, z: np.ndarray, X_OP: Pose2, warm: bool = True,
+              time_limit: float | None = None) -> PlanResult:
+        """The planner's answer at time t, or an injected solver fault's (fail at once, or
+        run into the limit: the whole budget spent, no plan)."""
+        mode = None if self.faults is None else self.faults.solver_mode(t)
+        if mode is None:
+            return self.planner.plan(z, X_OP, warm=warm, time_limit=time_limit)
+        cfg = self.cfg
+        limit = float(time_limit if time_limit is not None
+                      else cfg.warm_time_limit if warm else cfg.cold_time_limit)
+        timeout = mode == "timeout"
+        iters = cfg.iterations_for(limit) if timeout else 0
+        return PlanResult(False, "time_limit" if timeout else "solver_fault",
+                          f"injected solver fault ({mode})", limit if timeout else 0.0,
+                          warm=warm and self.planner.has_plan,
+                          cpu_time=limit if timeout else 0.0, iterations=iters, method="ipm",
+                          model_time=self.planner.model_time(iters, "ipm"),
+                          deterministic=cfg.deterministic)
 
     def _adopt(self, s: ControllerState, res: PlanResult, t: float, degraded: bool) -> None:
         from_rest = s.traj is None

@@ -115,9 +115,11 @@ def verdict_line(o: DockingOutcome, stats: dict) -> str:
 
 def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None = None,
                       run: RunConfig | None = None, *, meshcat=None,
-                      planner=None, taps=None) -> ClosedLoop:
+                      planner=None, taps=None, faults=None) -> ClosedLoop:
     """The Diagram of one closed-loop run (not yet simulated). ``taps(builder, systems)``
-    may add recorders of the run before it is built (sim.io.taps: simulate --bag, --can)."""
+    may add recorders of the run before it is built (sim.io.taps: simulate --bag, --can);
+    ``faults``: a :class:`sim.closed_loop.faults.FaultPlan` injected into the laser,
+    camera, odometry and planner (the world's changes are the scenario's ``changes``)."""
     ctrl = (ctrl or ControllerConfig()).validate()
     run = run or RunConfig()
     spec = apply_vehicle_overrides(load_vehicle(run.vehicle), run.vehicle_overrides)
@@ -129,14 +131,17 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
     b = DiagramBuilder()
     plant = b.AddSystem(make_plant(true_params))
     odo = b.AddSystem(OdometrySystem(ctrl_params, run.odometry, scenario.X_WV0.to_array(),
-                                     run.seed))
-    laser = b.AddSystem(LaserSystem(scenario.scene, scanner, X_VL, run.seed))
+                                     run.seed, faults=faults))
+    laser = b.AddSystem(LaserSystem(scenario.scene, scanner, X_VL, run.seed, faults=faults,
+                                    scene_at=scenario.scene_at if scenario.changes else None,
+                                    target=scenario.target))
     cam_sys = None
     camera_spec = None
     if run.camera:
         from sim.closed_loop.camera import CameraSystem
 
-        cam_sys = b.AddSystem(CameraSystem(scenario.scene, run.camera_name, X_VL, run.seed))
+        cam_sys = b.AddSystem(CameraSystem(scenario.scene, run.camera_name, X_VL, run.seed,
+                                           faults=faults))
         camera_spec = cam_sys.renderer.spec
     types = set(run.pallet_types)
     if scenario.target is not None:
@@ -150,7 +155,7 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
           else None)
     ctl = b.AddSystem(DockingController(spec, ctrl_params, ctrl, planner, X_VL,
                                         (tm.length, tm.width) if tm is not None
-                                        else (1.2, 0.8)))
+                                        else (1.2, 0.8), faults=faults))
     b.Connect(plant.get_output_port(0), odo.GetInputPort("plant_state"))
     b.Connect(plant.get_output_port(0), laser.GetInputPort("plant_state"))
     b.Connect(odo.GetOutputPort("X_OV"), laser.GetInputPort("X_OV"))
@@ -207,12 +212,15 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
     ctl = loop.controller
     cctx = ctl.GetMyContextFromRoot(ctx)
     status_port, state_port = ctl.GetOutputPort("status"), loop.plant.get_output_port(0)
-    checker = ContactChecker(sc.scene, loop.spec, sc.target)
+    # one checker per state of the world (a world that changes: sc.changes)
+    checkers = [(0.0, ContactChecker(sc.scene, loop.spec, sc.target))] + [
+        (tc, ContactChecker(scene, loop.spec, sc.target)) for tc, scene in sc.changes]
     t_end = timeout if timeout is not None else ctl.cfg.timeout
     mon = {"done_at": None, "contact": None, "next_progress": 1.0}
 
     def monitor(root_context):
         t = root_context.get_time()
+        checker = next(c for tc, c in reversed(checkers) if tc <= t)
         contact = checker.check(t, state_port.Eval(pctx))
         if contact is not None:
             mon["contact"] = contact
@@ -249,7 +257,7 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
         t = np.r_[t, t_now]
         states = np.vstack([states.reshape(-1, NX), z_now])
     st: ControllerState = status_port.Eval(cctx)
-    outcome = evaluate(sc.scene, loop.spec, t, states, sc.target)
+    outcome = evaluate(sc.final_scene, loop.spec, t, states, sc.target)
     _judge(outcome, st, mon["contact"], t_now)
     est = loop.filter.GetOutputPort("pallet_estimate").Eval(loop.filter.GetMyContextFromRoot(ctx))
     stats = _stats(loop, st, est, t, states, t_now, mon["done_at"], wall)

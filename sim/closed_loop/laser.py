@@ -40,10 +40,17 @@ class LaserSystem(LeafSystem):
     port ``scan`` (abstract LaserScan, held between scans). Rate: ``spec.scan_rate_hz``."""
 
     def __init__(self, scene: Scene, spec: ScannerSpec, X_VL: Pose2, seed: int = 0,
-                 noise: bool = True):
+                 noise: bool = True, faults=None, scene_at=None, target: int | None = None):
+        """``faults``: a :class:`sim.closed_loop.faults.FaultPlan` (dropouts, dead sector,
+        delay, ghost returns near the pallet ``target``); ``scene_at(t)``: the world at t
+        (a world that changes during the run), else ``scene``."""
         super().__init__()
         self.set_name("laser")
         self.scene, self.spec, self.X_VL, self.noise = scene, spec, X_VL, noise
+        self.faults, self.scene_at, self.target = faults, scene_at, target
+        self._angles = spec.angles()
+        # scans captured but not yet published (a delayed laser), oldest first
+        self._queue = self.DeclareAbstractState(AbstractValue.Make(()))
         self._z_port = self.DeclareVectorInputPort("plant_state", NX)
         self._pose_port = self.DeclareVectorInputPort("X_OV", 3)
         # the noise generator is state: a fresh Context starts from the seed
@@ -51,18 +58,43 @@ class LaserSystem(LeafSystem):
             np.random.default_rng([seed, 0x1A5E])))
         self._scan_index = self.DeclareAbstractState(AbstractValue.Make(empty_scan(spec)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(spec.scan_period, 0.0, self._update)
+        if faults is not None and faults.delay > 0:  # each scan published ``delay`` late
+            self.DeclarePeriodicUnrestrictedUpdateEvent(spec.scan_period, faults.delay,
+                                                        self._publish_delayed)
         self.DeclareStateOutputPort("scan", self._scan_index)
         self.count = 0
 
     def _update(self, context, state) -> None:
+        t = float(context.get_time())
+        f = self.faults
+        if f is not None and f.scan_lost(t):
+            return  # a dropout burst: nothing published
         z = self._z_port.Eval(context)
         X_OV = self._pose_port.Eval(context)
         X_WL = Pose2(float(z[X]), float(z[Y]), float(z[PSI])) @ self.X_VL
         rng = copy.deepcopy(context.get_abstract_state(int(self._rng)).get_value())
-        r, ids = self.scene.scan(self.spec, rng, self.noise, X_WL=X_WL)
+        scene = self.scene if self.scene_at is None else self.scene_at(t)
+        r, ids = scene.scan(self.spec, rng, self.noise, X_WL=X_WL)
+        if f is not None:
+            tgt = (scene.pallets[self.target].X_WP @ np.array([0.6, 0.0])
+                   if self.target is not None else None)
+            r = f.apply_to_ranges(r, self._angles, X_WL, tgt, rng)
         state.get_mutable_abstract_state(int(self._rng)).set_value(rng)
-        scan = LaserScan.from_spec(self.spec, r, stamp=float(context.get_time()),
+        scan = LaserScan.from_spec(self.spec, r, stamp=t,
                                    meta={"valid": True, "X_OV": np.array(X_OV, dtype=float),
                                          "X_WL": X_WL.to_array(), "ids": ids})
-        state.get_mutable_abstract_state(int(self._scan_index)).set_value(scan)
+        if f is not None and f.delay > 0:  # held until _publish_delayed
+            queue = context.get_abstract_state(int(self._queue)).get_value()
+            keep = tuple(q for q in queue if q.stamp > t - f.delay - self.spec.scan_period)
+            state.get_mutable_abstract_state(int(self._queue)).set_value(keep + (scan,))
+        else:
+            state.get_mutable_abstract_state(int(self._scan_index)).set_value(scan)
         self.count += 1
+
+    def _publish_delayed(self, context, state) -> None:
+        """The newest captured scan that is ``delay`` old (a delayed laser's output)."""
+        t = float(context.get_time())
+        queue = context.get_abstract_state(int(self._queue)).get_value()
+        ready = [q for q in queue if q.stamp <= t - self.faults.delay + 1e-9]
+        if ready:
+            state.get_mutable_abstract_state(int(self._scan_index)).set_value(ready[-1])

@@ -18,6 +18,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from docking.dynamics import DELTA, FYFL, FYR, NU, NX, PSI, VDELTA, R, U, V, VehicleParams, X, Y
 from docking.dynamics import steady_tire_forces as _steady
+from models.frames import Pose2
 from sim.closed_loop.config import OdometryConfig
 
 # discrete state layout
@@ -32,10 +33,11 @@ class OdometrySystem(LeafSystem):
     data for the steady tire forces of the estimate."""
 
     def __init__(self, params: VehicleParams, cfg: OdometryConfig, X_OV0: np.ndarray,
-                 seed: int = 0):
+                 seed: int = 0, faults=None):
+        """``faults``: a :class:`sim.closed_loop.faults.FaultPlan` (wheel slip, pose jump)."""
         super().__init__()
         self.set_name("odometry")
-        self.params, self.cfg = params, cfg
+        self.params, self.cfg, self.faults = params, cfg, faults
         self.dt = 1.0 / cfg.rate_hz
         self._z_port = self.DeclareVectorInputPort("plant_state", NX)
         x0 = np.zeros(8)
@@ -55,7 +57,9 @@ class OdometrySystem(LeafSystem):
         c = self.cfg
         rng = copy.deepcopy(context.get_abstract_state(int(self._rng)).get_value())
         s = np.array(context.get_discrete_state(self._x).value(), dtype=float)
-        u = z[U] * (1.0 + c.speed_scale_error) + c.speed_noise * rng.standard_normal()
+        t = float(context.get_time())
+        slip = 1.0 if self.faults is None else self.faults.speed_factor(t)
+        u = z[U] * (1.0 + c.speed_scale_error) * slip + c.speed_noise * rng.standard_normal()
         r = z[R] + c.yaw_rate_bias + c.yaw_rate_noise * rng.standard_normal()
         v = -r * self.params.wheelbase
         psi_mid = s[OPSI] + 0.5 * self.dt * r
@@ -67,6 +71,9 @@ class OdometrySystem(LeafSystem):
         s[ODELTA] = z[DELTA] + c.steer_noise * rng.standard_normal()
         s[OVDELTA] = z[VDELTA]
         s[ODIST] += self.dt * abs(u)
+        jump = None if self.faults is None else self.faults.jump_between(t, t + self.dt)
+        if jump is not None:  # the odometry pose jumps (by jump, in V)
+            s[[OX, OY, OPSI]] = (Pose2(s[OX], s[OY], s[OPSI]) @ jump).to_array()
         state.get_mutable_discrete_state().get_mutable_vector(int(self._x)).SetFromVector(s)
         state.get_mutable_abstract_state(int(self._rng)).set_value(rng)
 

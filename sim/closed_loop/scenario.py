@@ -34,6 +34,20 @@ class DockingScenario:
     description: str = ""
     prior_sd: tuple[float, float] | None = None  # (m, rad) 1 sigma of the named pose
     # (None: the filter config's prior_sd_xy, prior_sd_yaw)
+    changes: tuple = ()  # (time s, Scene from then on), in time order: the world changing
+    # during the run (sim.closed_loop.faults: a pallet pushed, a second pallet appearing)
+
+    def scene_at(self, t: float) -> Scene:
+        """The world at time t (s): the last change at or before t, else ``scene``."""
+        cur = self.scene
+        for tc, sc in self.changes:
+            if tc <= t:
+                cur = sc
+        return cur
+
+    @property
+    def final_scene(self) -> Scene:
+        return self.changes[-1][1] if self.changes else self.scene
 
 
 TARGET_MATCH = 0.6  # m, a scene pallet this close to the named pose is the target
