@@ -47,6 +47,9 @@ def test_calibrate_recovers_the_mounting_from_capture_files(folders, capsys):
     rep = json.loads(capsys.readouterr().out)
     assert len(rep["used"]) == 8 and not rep["rejected"]
     assert rep["rms_residual_m"] < 0.015  # the S300's 12 mm range noise
+    assert [c["name"] for c in rep["per_capture"]] == [f"pose_{k:02d}" for k in range(1, 9)]
+    assert all(0.005 < c["range_rms_m"] < 0.02 and c["reprojection_px"] < 1.0
+               for c in rep["per_capture"])
     cam = load_camera(str(out))  # what detect --camera reads
     dt, dr = errors(cam.X_LC(), X_TRUE)
     assert dt < 0.005 and dr < 0.2

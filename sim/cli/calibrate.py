@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from rlpf.calibration import calibrate_captures
     from sim.io.captures import (
         camera_yaml,
+        capture_residuals,
         covariance_X_LC,
         find_captures,
         load_capture,
@@ -69,8 +70,10 @@ def run(args: argparse.Namespace) -> int:
     sd = np.sqrt(np.diag(cov))
     rep = {"captures": len(files), "used": used, "rejected": rejected,
            "rms_residual_m": res.rms_m, "n_points": res.n_points,
-           "reprojection_px": dict(zip(used, [o.reprojection_px for o in res.observations],
-                                       strict=True)),
+           "per_capture": [{"name": n, "laser_points": len(o.p_LQ), "range_rms_m": r,
+                            "reprojection_px": o.reprojection_px}
+                           for n, o, r in zip(used, res.observations, capture_residuals(res),
+                                              strict=True)],
            "X_LC": {"xyz": X.translation().tolist(),
                     "rpy": RollPitchYaw(X.rotation()).vector().tolist()},
            "sd_xyz_m": sd[:3].tolist(), "sd_rotation_rad": sd[3:].tolist(),
@@ -88,6 +91,9 @@ def _print_report(rep: dict) -> None:
     print(f"captures: {rep['captures']}, used {len(rep['used'])}; residual RMS "
           f"{1e3 * rep['rms_residual_m']:.2f} mm over {rep['n_points']} laser points on the "
           "boards")
+    for c in rep["per_capture"]:
+        print(f"  {c['name']}: {c['laser_points']} laser points, range RMS "
+              f"{1e3 * c['range_rms_m']:.2f} mm, corners RMS {c['reprojection_px']:.2f} px")
     for r in rep["rejected"]:
         print(f"  not used: {r}")
     print(f"X_LC: xyz {np.round(rep['X_LC']['xyz'], 4).tolist()} m, rpy "

@@ -116,6 +116,23 @@ def write_captures(captures, scans_dir, images_dir) -> list[str]:
     return names
 
 
+def _x_of(X_LC: RigidTransform, dp=(0.0, 0.0, 0.0), dth=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """rlpf.calibration's parameters (rotation vector, p_CL) of X_LC perturbed by dp (m) and
+    the rotation vector dth (rad, in L: R_LC' = Exp(dth) R_LC)."""
+    R = Rotation.from_rotvec(np.asarray(dth, float)).as_matrix() @ X_LC.rotation().matrix()
+    X = RigidTransform(RotationMatrix(R), X_LC.translation() + np.asarray(dp, float)).inverse()
+    return np.concatenate([Rotation.from_matrix(X.rotation().matrix()).as_rotvec(),
+                           X.translation()])
+
+
+def capture_residuals(res: CalibrationResult) -> list[float]:
+    """RMS range residual (m) of each used capture's laser points at the solution."""
+    from rlpf.calibration import _residuals
+
+    x = _x_of(res.X_LC)
+    return [float(np.sqrt(np.mean(_residuals(x, [o]) ** 2))) for o in res.observations]
+
+
 def covariance_X_LC(res: CalibrationResult, f_scale: float = 0.02, eps: float = 1e-6
                     ) -> np.ndarray:
     """6x6 covariance of X_LC at the solution: (p_LC m, then the rotation error in L as a
@@ -123,20 +140,14 @@ def covariance_X_LC(res: CalibrationResult, f_scale: float = 0.02, eps: float = 
     rlpf.calibration (their inliers, |r| < 3 f_scale) by central differences: s^2 (J^T J)^-1."""
     from rlpf.calibration import _residuals
 
-    def x_of(dp, dth):
-        R = Rotation.from_rotvec(dth).as_matrix() @ res.X_LC.rotation().matrix()
-        X = RigidTransform(RotationMatrix(R), res.X_LC.translation() + dp).inverse()
-        return np.concatenate([Rotation.from_matrix(X.rotation().matrix()).as_rotvec(),
-                               X.translation()])
-
-    z = np.zeros(3)
-    r0 = _residuals(x_of(z, z), res.observations)
+    X = res.X_LC
+    r0 = _residuals(_x_of(X), res.observations)
     J = np.zeros((len(r0), 6))
     for k in range(6):
         d = np.zeros(6)
         d[k] = eps
-        J[:, k] = (_residuals(x_of(d[:3], d[3:]), res.observations)
-                   - _residuals(x_of(-d[:3], -d[3:]), res.observations)) / (2 * eps)
+        J[:, k] = (_residuals(_x_of(X, d[:3], d[3:]), res.observations)
+                   - _residuals(_x_of(X, -d[:3], -d[3:]), res.observations)) / (2 * eps)
     inl = np.abs(r0) < 3 * f_scale
     s2 = float(np.sum(r0[inl] ** 2) / max(int(inl.sum()) - 6, 1))
     return s2 * np.linalg.inv(J[inl].T @ J[inl])
