@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.errors import UnknownModelError
+from models.frames import Pose2
 from models.loader import catalogue, model_doc, read_yaml, resolve
 
 FACE_TOL = 0.01  # m; a box whose near side is within this of the face plane is on the face
@@ -49,6 +50,8 @@ class PalletModel:
     height: float  # m
     source: str = ""
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    X_BP: Pose2 = field(default_factory=lambda: Pose2(0.0, 0.0, 0.0), compare=False)
+    #   pose of the entry-face frame P in the body frame B (the data file's frame)
 
     def blocks(self) -> list[Box]:
         return [b for b in self.boxes if b.kind == "block"]
@@ -160,7 +163,8 @@ def pallet_from_dict(d: dict, face: str | None = None, where: str = "pallet") ->
         name=f"{type_name}-{face}", type_name=type_name, face=face,
         description=f.get("description", "").text(), boxes=tuple(boxes), color_rgb=color,
         length=max(xs) - min(xs), width=max(ys) - min(ys),
-        height=max(v for b in boxes for v in b.z), source=f.get("source", "").text(), raw=d)
+        height=max(v for b in boxes for v in b.z), source=f.get("source", "").text(), raw=d,
+        X_BP=Pose2(*X_BP))
 
 
 def pallet_names() -> list[str]:

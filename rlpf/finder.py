@@ -493,7 +493,7 @@ class PalletFinder:
     def _body_pose(self, pallet: str, X_LP: Pose2) -> Pose2:
         """Pose X_LB of the pallet's body frame B (its centre, as in the data file)."""
         m = self._model(pallet)
-        return X_LP @ Pose2.from_array(m.raw["faces"][m.face]["X_BP"]).inverse()
+        return X_LP @ m.X_BP.inverse()
 
     def _same_body_pose(self, c: Candidate, pallet: str, X_LP: Pose2) -> bool:
         """The same physical pallet seen as two of its faces (e.g. an EPAL's 800 and 1200
