@@ -18,13 +18,13 @@ class CameraSystem(LeafSystem):
     (H, W, 3), 'stamp' s, 'X_WL'). Rate: the camera's ``frame_rate_hz`` (or ``rate_hz``)."""
 
     def __init__(self, scene: Scene, camera: str, X_VL: Pose2, seed: int = 0,
-                 rate_hz: float | None = None, faults=None):
+                 rate_hz: float | None = None, faults=None, scene_at=None):
         """``faults``: a :class:`sim.closed_loop.faults.FaultPlan` (image lost, black or
-        saturated in its window)."""
+        saturated in its window); ``scene_at(t)``: the world at t, else ``scene``."""
         super().__init__()
         from sim.camera import CameraRenderer
 
-        self.faults = faults
+        self.faults, self.scene_at = faults, scene_at
 
         self.set_name("camera")
         self.scene, self.X_VL = scene, X_VL
@@ -40,7 +40,8 @@ class CameraSystem(LeafSystem):
     def _update(self, context, state) -> None:
         z = self.get_input_port(0).Eval(context)
         X_WL = Pose2(float(z[X]), float(z[Y]), float(z[PSI])) @ self.X_VL
-        img = self.renderer.render(self.scene, X_WL, rng=self._rng)
+        scene = self.scene if self.scene_at is None else self.scene_at(context.get_time())
+        img = self.renderer.render(scene, X_WL, rng=self._rng)
         if self.faults is not None:
             img = self.faults.camera_image(img, float(context.get_time()))
             if img is None:  # lost: no image (perception on the laser alone)

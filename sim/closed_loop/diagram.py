@@ -140,8 +140,9 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
     if run.camera:
         from sim.closed_loop.camera import CameraSystem
 
-        cam_sys = b.AddSystem(CameraSystem(scenario.scene, run.camera_name, X_VL, run.seed,
-                                           faults=faults))
+        cam_sys = b.AddSystem(CameraSystem(
+            scenario.scene, run.camera_name, X_VL, run.seed, faults=faults,
+            scene_at=scenario.scene_at if scenario.changes else None))
         camera_spec = cam_sys.renderer.spec
     types = set(run.pallet_types)
     if scenario.target is not None:

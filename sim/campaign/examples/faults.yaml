@@ -1,6 +1,6 @@
 # One class per fault (sim/closed_loop/faults.py), on the bench's random class (an EPAL
 # 3-6 m ahead, turned up to 20 deg, posts and drums beside it, plant parameters off by up to
-# 20 %), 100 trials each (the camera classes fewer: rendering makes them ~10x slower).
+# 20 %), 100 trials each. The camera faults: faults-camera.yaml (rendering makes them slow).
 #   rlpf-dock campaign sim/campaign/examples/faults.yaml --out faults.jsonl --workers 2
 name: faults
 classes:
@@ -40,18 +40,3 @@ classes:
     scenario: "bench:random"
     trials: 100
     faults: {second_pallet: {enabled: true, gap_min: 0.3, gap_max: 0.6}}
-  - name: camera-loss
-    scenario: "bench:random"
-    trials: 10
-    camera: true
-    faults: {camera: {mode: loss, duration: 3.0}}
-  - name: camera-black
-    scenario: "bench:random"
-    trials: 10
-    camera: true
-    faults: {camera: {mode: black, duration: 3.0}}
-  - name: camera-saturated
-    scenario: "bench:random"
-    trials: 10
-    camera: true
-    faults: {camera: {mode: saturated, duration: 3.0}}
