@@ -36,6 +36,10 @@ _STATUS = {
     "Invalid_Number_Detected": SolverStatus.NUMERICAL,
     "Search_Direction_Becomes_Too_Small": SolverStatus.STALLED,
 }
+# IPOPT options of a cold start: the first barrier parameter (IPOPT's mu_init, default 0.1).
+# Measured on 30 random problems per N (bench ocp's, first kinematic guess): iterations at
+# N = 20 / 40 / 80 from 26 / 26 / 28.5 (0.1) to 17 / 16 / 16.5 (1e-3), same successes
+COLD_OPTIONS = {"mu_init": 1e-3}
 # IPOPT options of a warm start (the multipliers of the last solve, a small barrier parameter)
 WARM_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-6,
                 "warm_start_bound_push": 1e-6, "warm_start_bound_frac": 1e-6,
@@ -101,8 +105,7 @@ class CasadiIpopt:
                   "print_level": 0, "sb": "yes", "linear_solver": "mumps"}
             if time_limit is not None:
                 ip["max_cpu_time"] = max(float(time_limit), 1e-6)
-            if warm:
-                ip.update(WARM_OPTIONS)
+            ip.update(WARM_OPTIONS if warm else COLD_OPTIONS)
             ip.update(self.options)
             self._solvers[key] = ca.nlpsol("docking", "ipopt", {"x": x, "p": p, "f": f, "g": g},
                                            {"ipopt": ip, "print_time": False,
@@ -148,4 +151,4 @@ class CasadiIpopt:
         return self.last_outcome
 
 
-__all__ = ["CasadiIpopt", "casadi_functions"]
+__all__ = ["COLD_OPTIONS", "CasadiIpopt", "WARM_OPTIONS", "casadi_functions"]

@@ -200,10 +200,10 @@ class OcpSettings:
     # it does not converge: "ipopt_exact" (IPOPT with exact Hessians, docking/casadi_ipopt.py)
     # or "ipm" (the hand-written interior point, docking/ipm.py); "nlp": the NLP solver only.
     # Measured (``bench ocp``, issue 12): cold, IPOPT wins (MEASURED_COLD_METHOD); warm, the
-    # interior point. The field's default stays "ipm" until the closed loop's modelled compute
-    # time (sim/closed_loop/planner.py counts interior-point iterations) knows IPOPT's
-    cold_method: str = "ipm"
-    warm_method: str = "ipm"
+    # interior point (MEASURED_WARM_METHOD). The closed loop's modelled compute time counts
+    # the iterations of either (sim/closed_loop/planner.py)
+    cold_method: str = MEASURED_COLD_METHOD
+    warm_method: str = MEASURED_WARM_METHOD
     ipm_max_iter: int = 60  # interior-point iterations of a warm re-solve (and its restart)
     ipm_cold_max_iter: int = 100  # of a cold solve (~3 ms each at N = 30; SNOPT costs more)
     # the kinematic guesses a cold interior-point solve tries in turn: their cruise speed as a
@@ -341,6 +341,7 @@ class DockingOcp:
         self._solvers: dict = {}  # solvers of self.nlp by method, built on first use
         self._notes: list[str] = []  # the last interface solve's attempts (for a fallback)
         self._fine: DockingOcp | None = None  # the twin on refine_factor x N segments
+        self._twin = False  # this is another program's twin (no cold solve on a finer one)
         self.python_time = 0.0
         self.n_evals = 0
         self.ipm_time_limit: float | None = None  # s, CPU-time budget of the interior point
@@ -602,10 +603,14 @@ class DockingOcp:
         plan = None
         if opts.method in INTERFACE_METHODS:
             plan = self._refined(self._solve_interface(opts, req, x0, kinematic), req, opts)
-            if (not plan.success and kinematic is not None and opts.alternate
-                    and opts.time_limit is None):
-                plan = self._alternate(plan, opts, req, x0, kinematic)
-            if plan.success or not opts.fallback:
+            if not plan.success and kinematic is not None and opts.time_limit is None:
+                plan = self._finer_cold(plan, req, opts)
+                if not plan.success and opts.alternate:
+                    plan = self._alternate(plan, opts, req, x0, kinematic)
+            if plan.success or not opts.fallback or (kinematic is not None and reach_limit(
+                    req.z0, req.target, self.spec, st.entry_speed)):
+                # (near the edge of reachability, where the exact-Hessian solvers failed,
+                # SNOPT's quasi-Newton fallback would run for seconds to fail as well)
                 return self._classify_unreachable(plan, req)
         plan = self._solve_nlp(req, x0, plan)
         return self._classify_unreachable(plan, req)
@@ -638,12 +643,7 @@ class DockingOcp:
         if (plan.status is not PlanStatus.INACCURATE or req.warm or st.refine_factor < 2
                 or levels < 1 or n_fine > MAX_KNOTS):
             return plan
-        if self._fine is None:
-            terminal = "hard" if st.terminal == "soft_warm" else st.terminal
-            self._fine = DockingOcp(self.spec, replace(st, knots=n_fine, terminal=terminal,
-                                                       cold_alternate=False),
-                                    self.weights, dict(self.solver_options), self.params)
-        fine = self._fine
+        fine = self._fine_twin()
         fine.set_weights(self.weights)
         # the coarse plan as the fine program's warm start (re-sampled on its knots; a small
         # barrier parameter: the guess is near the fine optimum), the start as measured
@@ -661,10 +661,61 @@ class DockingOcp:
         out.iterations = (out.iterations or 0) + (plan.iterations or 0)
         if not out.success:
             plan.reason += f"; on {n_fine} segments: {out.status.value}: {out.reason}"
+            plan.iterations = out.iterations
             return plan
         out.reason = f"{out.reason}; refined from {self.N} to {n_fine} segments ({plan.reason})"
         self._last, self._resume = out, None
         return out
+
+    def _finer_cold(self, plan: DockingPlan, req: _Request, opts: SolveOptions) -> DockingPlan:
+        """A cold plan still INACCURATE after every kinematic guess and its refinement (a
+        manoeuvre too sharp for N segments: the coarse plans are poor local optima whose
+        refinements stay inaccurate, ``bench ocp`` at N = 20) is solved cold on the twin of
+        ``refine_factor`` x N segments, once (not from the twin); the times and iterations
+        of both are counted. Other failures (iteration budget, infeasible) are not."""
+        st = self.settings
+        if (plan.status is not PlanStatus.INACCURATE or req.warm or self._twin
+                or st.refine_levels < 1 or st.refine_factor < 2
+                or self.N * st.refine_factor > MAX_KNOTS):
+            return plan
+        fine = self._fine_twin()
+        fine.set_weights(self.weights)
+        out = fine.solve(req.z0, req.pallet, warm_start=False,
+                         options=replace(opts, fallback=False, alternate=False))
+        out.solve_time += plan.solve_time
+        out.cpu_time += plan.cpu_time
+        out.iterations = (out.iterations or 0) + (plan.iterations or 0)
+        if not out.success:
+            plan.reason += f"; cold on {fine.N} segments: {out.status.value}: {out.reason}"
+            plan.solve_time, plan.cpu_time = out.solve_time, out.cpu_time
+            plan.iterations = out.iterations
+            return plan
+        out.reason = f"{out.reason}; cold on {fine.N} segments after {self.N}: {plan.reason}"
+        self._last, self._resume = out, None
+        return out
+
+    def _fine_twin(self) -> DockingOcp:
+        """The program on ``refine_factor`` x N segments (built on first use and kept)."""
+        if self._fine is None:
+            st = self.settings
+            terminal = "hard" if st.terminal == "soft_warm" else st.terminal
+            self._fine = DockingOcp(self.spec, replace(
+                st, knots=self.N * st.refine_factor, terminal=terminal, cold_alternate=False,
+                refine_levels=st.refine_levels - 1),
+                self.weights, dict(self.solver_options), self.params)
+            self._fine._twin = True
+        return self._fine
+
+    def prepare(self, levels: int | None = None) -> None:
+        """Build now what solves build on first use: both interface solvers (IPOPT's
+        instances of the default budgets) and the refinement twins (``levels``, default
+        ``refine_levels``), so that no timed solve pays for construction (~1-2 s each)."""
+        st = self.settings
+        levels = st.refine_levels if levels is None else levels
+        self.interface_solver("ipm")
+        self.interface_solver("ipopt_exact").prebuild(st.ipm_cold_max_iter, st.ipm_max_iter)
+        if levels > 0 and st.refine_factor >= 2 and self.N * st.refine_factor <= MAX_KNOTS:
+            self._fine_twin().prepare(levels - 1)
 
     def _resolve_options(self, options: SolveOptions | None, warm: bool) -> SolveOptions:
         st = self.settings
@@ -1044,5 +1095,5 @@ def plan_summary(plan: DockingPlan) -> dict:
 
 
 __all__ = ["DockingInputError", "DockingOcp", "DockingPlan", "MEASURED_COLD_METHOD",
-           "MEASURED_WARM_METHOD", "METHODS", "OcpSettings",
+           "MEASURED_WARM_METHOD", "METHODS", "INTERFACE_METHODS", "OcpSettings",
            "OcpWeights", "PlanStatus", "SolveOptions", "plan_summary"]

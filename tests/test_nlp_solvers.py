@@ -112,6 +112,7 @@ def test_unreachable_request_says_unreachable(spec):
     p = ocp.solve([0, 0, 0, 0], Pose2(4.0, 0.8, 0.17), warm_start=False)
     assert p.status is PlanStatus.UNREACHABLE and not p.success
     assert "turn radius" in p.reason and "knots" not in p.reason
+    assert "snopt" not in p.solver  # no quasi-Newton fallback that runs for seconds
 
 
 def test_cli_plan_errors_exit_2_and_negative_numbers_parse(tmp_path, capsys):

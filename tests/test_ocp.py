@@ -224,7 +224,8 @@ def test_ipopt_is_selectable(spec):
     p = o.solve(START, PALLET)
     assert p.success, p.reason
     assert p.solver == "ipopt"
-    o2 = DockingOcp(spec, OcpSettings(knots=12, solver="ipopt"))  # interior point, IPOPT fallback
+    # interior point, IPOPT fallback
+    o2 = DockingOcp(spec, OcpSettings(knots=12, solver="ipopt", cold_method="ipm"))
     o2.ipm_time_limit = 0.0  # forces the fallback
     p2 = o2.solve(START, PALLET)
     assert p2.success and p2.solver == "ipm+ipopt"

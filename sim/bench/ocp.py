@@ -22,7 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from docking.dynamics import NX
-from docking.ocp import MEASURED_COLD_METHOD, DockingOcp, DockingPlan, OcpSettings, SolveOptions
+from docking.ocp import (
+    MEASURED_COLD_METHOD,
+    MEASURED_WARM_METHOD,
+    DockingOcp,
+    DockingPlan,
+    OcpSettings,
+    SolveOptions,
+)
 from docking.verify import simulate_plan
 from models.frames import Pose2
 from models.vehicle import load_vehicle
@@ -77,10 +84,8 @@ def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
     ocps = {s: DockingOcp(spec, OcpSettings(knots=n, cold_method=s, warm_method=s,
                                             cold_alternate=False)) for s in SOLVERS}
     opts = SolveOptions(fallback=False, time_limit=None)
-    for o in ocps.values():  # built before the timing (IPOPT: its CasADi functions)
-        o.interface_solver(o.settings.cold_method)
-    st = ocps[PEER].settings
-    ocps[PEER].interface_solver(PEER).prebuild(st.ipm_cold_max_iter, st.ipm_max_iter)
+    for o in ocps.values():  # built before the timing (IPOPT's instances, the finer twins)
+        o.prepare()
     rec = {(k, s): {"cpu": [], "wall": [], "it": [], "ev": [], "lin": [], "fail": 0}
            for k in KINDS for s in (*SOLVERS, "default")}
     statuses: dict[str, dict[str, int]] = {s: {} for s in (*SOLVERS, "default")}
@@ -179,8 +184,9 @@ def _speed_rows(n: int, res: dict) -> list[list]:
                          _pct(cpu, 99), _pct(wall, 50), _pct(wall, 99), _pct(r["it"], 50),
                          _pct(np.array(r["ev"]) * 1e3, 50), _pct(np.array(r["lin"]) * 1e3, 50),
                          f"{eq[0]}/{eq[1]}"])
-        rows.append([n, kind, "ratio", "", med["ipm"][0] / med[PEER][0], "",
-                     med["ipm"][1] / med[PEER][1], "", "", "", "", ""])
+        for s in [x for x in med if x != PEER]:
+            rows.append([n, kind, f"ratio {s}/peer", "", med[s][0] / med[PEER][0], "",
+                         med[s][1] / med[PEER][1], "", "", "", "", ""])
     return rows
 
 
@@ -188,6 +194,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     spec = load_vehicle("reference-forklift")
     report: dict = {"vehicle": spec.name, "quick": quick, "seed": seed}
     ocp = DockingOcp(spec, OcpSettings(knots=40, cold_method=MEASURED_COLD_METHOD))
+    ocp.prepare()  # IPOPT's instances and the finer twins built before any timed solve
     fig_plans = _figure13(spec, ocp, report, out)
     _correctness(spec, ocp, fig_plans, report, quick, seed)
     _speed(spec, report, quick, seed)
@@ -274,13 +281,51 @@ def _speed(spec, report: dict, quick: bool, seed: int) -> None:
     print(f"  ipm: the project's exact-Hessian interior point (docking/ipm.py); {PEER}: IPOPT\n"
           "  3.14 with exact Hessians (casadi's, MUMPS) on the same DockingNlp (CasADi SX of\n"
           "  the same equations: docking/casadi_ipopt.py). Same problems, guesses (cold: the\n"
-          "  kinematic guesses at 100/50/30 % speed in turn, an inaccurate plan refined on 2N),\n"
-          "  warm chains, checks; no fallback. default (cold): the measured default path,\n"
-          f"  {MEASURED_COLD_METHOD} then the other solver when it fails (times summed), no\n"
-          "  SNOPT. ratio = ipm / peer (medians); equal opt = both succeeded and |J_a - J_b|\n"
-          "  <= 1e-4 (1 + |J|); failures = not a checked plan (statuses in the JSON). CPU =\n"
+          "  kinematic guesses at 100/50/30 % speed in turn, an inaccurate plan refined on 2N,\n"
+          "  then 4N; still inaccurate: cold on 2N), warm chains, checks; no fallback.\n"
+          f"  default (cold): the measured default path, {MEASURED_COLD_METHOD} then the other\n"
+          "  solver when it fails (times summed), no SNOPT. ratio = ipm (or default) / peer,\n"
+          "  medians; equal opt = both succeeded and |J_a - J_b| <= 1e-4 (1 + |J|); failures =\n"
+          "  not a checked plan (statuses in the JSON). CPU =\n"
           "  this process's CPU time, up to the checked plan. Machine load during the run: "
           f"{os.getloadavg()[0]:.1f} (1-min average, {os.cpu_count()} cores)")
-    print("  goals at N = 40: warm <= 0.5x the peer, cold <= 1.0x; 0 cold failures per N")
+    verdicts = _verdicts(speed)
+    _table("Goals (issue 12): the default paths (cold: "
+           f"{MEASURED_COLD_METHOD}, then the other solver; warm: {MEASURED_WARM_METHOD}) "
+           "against the peer, CPU", ["goal", "measured", "verdict"], verdicts)
     report["speed"] = speed
     report["speed_table"] = rows
+    report["verdicts"] = verdicts
+
+
+# goals of issue 12 at GOAL_N (CPU ms, ratios to the peer's median) and at every N (failures)
+GOAL_N = 40
+GOAL_WARM_RATIO, GOAL_WARM_MEDIAN_MS = 0.5, 6.0
+GOAL_COLD_RATIO, GOAL_COLD_MEDIAN_MS, GOAL_COLD_P99_MS = 1.0, 40.0, 150.0
+
+
+def _verdicts(speed: dict) -> list[list]:
+    """[goal, measured, PASS / FAIL] of the default cold and warm paths."""
+    def cpu(n: int, key: str) -> np.ndarray:
+        return np.array(speed[n]["records"][key]["cpu"]) * 1e3
+
+    warm, cold = cpu(GOAL_N, f"warm/{MEASURED_WARM_METHOD}"), cpu(GOAL_N, "cold/default")
+    peer_w, peer_c = _pct(cpu(GOAL_N, f"warm/{PEER}"), 50), _pct(cpu(GOAL_N, f"cold/{PEER}"), 50)
+    checks = [
+        (f"N = {GOAL_N} warm median <= {GOAL_WARM_RATIO}x the peer's", _pct(warm, 50) / peer_w,
+         GOAL_WARM_RATIO),
+        (f"N = {GOAL_N} warm median <= {GOAL_WARM_MEDIAN_MS:g} ms", _pct(warm, 50),
+         GOAL_WARM_MEDIAN_MS),
+        (f"N = {GOAL_N} cold median <= {GOAL_COLD_RATIO}x the peer's", _pct(cold, 50) / peer_c,
+         GOAL_COLD_RATIO),
+        (f"N = {GOAL_N} cold median <= {GOAL_COLD_MEDIAN_MS:g} ms", _pct(cold, 50),
+         GOAL_COLD_MEDIAN_MS),
+        (f"N = {GOAL_N} cold p99 <= {GOAL_COLD_P99_MS:g} ms", _pct(cold, 99), GOAL_COLD_P99_MS),
+    ]
+    rows = [[name, f"{v:.3g}", "PASS" if v <= goal else "FAIL"] for name, v, goal in checks]
+    for n, res in speed.items():
+        fails = res["records"]["cold/default"]["fail"]
+        total = fails + len(res["records"]["cold/default"]["cpu"])
+        rows.append([f"N = {n} cold failures = 0", f"{fails}/{total}",
+                     "PASS" if fails == 0 else "FAIL"])
+    return rows
