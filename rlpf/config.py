@@ -48,6 +48,8 @@ class FinderConfig:
     #   search; empty: the template pose is close enough. (0.3, 0.1) for rough initial poses.
     fit_max_evals: int = 30  # direct-search cost evaluations; the Gauss-Newton polish follows
     fit_direct_search: str = "compass"  # or "nelder-mead" (scipy; rlpf.fit.direct_search)
+    fit_polish: str = "gauss-newton"  # joint pose-design polish of a family candidate, or
+    #   "least-squares" (scipy's trust-region reflective, the peer: rlpf.design)
     pcp_precheck: float = 0.7  # candidates explaining less than this at their template pose
     #   (with twice the coupling distance) are rejected without a fit
     # PCP validation gate
@@ -97,6 +99,9 @@ class FinderConfig:
             raise ConfigError(f"resolution must be in (0, 0.2] m, got {self.resolution}")
         if not 0 < self.pcp_ambiguous <= self.pcp_accept <= 1:
             raise ConfigError("need 0 < pcp_ambiguous <= pcp_accept <= 1")
+        if self.fit_polish not in ("gauss-newton", "least-squares"):
+            raise ConfigError(f"fit_polish must be 'gauss-newton' or 'least-squares', got "
+                              f"{self.fit_polish!r}")
         if self.fit_direct_search not in ("compass", "nelder-mead"):
             raise ConfigError(f"fit_direct_search must be 'compass' or 'nelder-mead', got "
                               f"{self.fit_direct_search!r}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from models.frames import Pose2
 from models.pallet import PalletModel, rectangles_to_segments
@@ -338,6 +339,55 @@ def polish(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
         if np.all(np.abs(dx[:3]) < 1e-4):
             break
     return X_LP, _key(cur)
+
+
+def polish_least_squares(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
+                         angles: np.ndarray, range_sigma: float, scale: float
+                         ) -> tuple[Pose2, Design]:
+    """The library peer of ``polish``: scipy's ``least_squares`` (trust-region reflective,
+    the family's ranges as bounds, two-point Jacobian) on the same residuals: the ranges of the
+    beams on block faces and the bearings of the silhouette corners, both selected (with the
+    corners' targets) at the start and weighted by their sigmas."""
+    if space.family is None or not design:
+        return X_LP, design
+    rg = space.family.family.ranges
+    keys = [k for k in SEARCHED if rg[k].hi - rg[k].lo > 1e-9]
+    cur = dict(design)
+    a, r = _beams(space, design, X_LP, ranges, angles)
+    segs = space.segments(design)
+    rh, hit = predicted_ranges(segs, X_LP, a)
+    with np.errstate(invalid="ignore"):
+        on = np.isfinite(rh) & np.isfinite(r) & (np.abs(r - rh) < scale)
+    sc = silhouette_corners(segs, X_LP, angles)
+    sil = target = np.zeros(0)
+    w_b = 0.0
+    if sc is not None:
+        sil, _, _, w_b = sc
+        target = _silhouette_targets(segs, X_LP, angles, ranges, scale, sil)
+        sil, target = sil[np.isfinite(target)], target[np.isfinite(target)]
+
+    def residuals(z: np.ndarray) -> np.ndarray:
+        X = Pose2(*z[:3])
+        sg = space.segments_of([{**cur, **dict(zip(keys, z[3:], strict=True))}])[0]
+        rr = predicted_ranges(sg, X, a[on])[0]
+        e = np.where(np.isfinite(rr), r[on] - rr, scale) / max(range_sigma, 1e-4)
+        c = X @ sg[sil.astype(int), 0] if len(sil) else np.zeros((0, 2))
+        e_s = np.angle(np.exp(1j * (target - np.arctan2(c[:, 1], c[:, 0])))) * np.sqrt(w_b)
+        return np.concatenate([e, e_s])
+
+    z0 = np.r_[X_LP.to_array(), [cur[k] for k in keys]]
+    lo = np.r_[z0[:3] - 0.1, [rg[k].lo for k in keys]]
+    hi = np.r_[z0[:3] + 0.1, [rg[k].hi for k in keys]]
+    if on.sum() < 3:
+        return X_LP, design
+    res = least_squares(residuals, np.clip(z0, lo, hi), bounds=(lo, hi), method="trf",
+                        max_nfev=POLISH_LSQ_EVALUATIONS)
+    z = res.x
+    return Pose2(*z[:3]), _key({**cur, **{k: round(float(v), 4) for k, v in zip(
+        keys, z[3:], strict=True)}})
+
+
+POLISH_LSQ_EVALUATIONS = 60  # residual evaluations of the least-squares peer
 
 
 def _corner_design_jacobian(space: DesignSpace, cur: dict, keys: list[str], X_LP: Pose2,

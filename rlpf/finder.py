@@ -28,7 +28,14 @@ from models.polygons import convex_polygons_intersect
 from models.scanner import ScannerSpec, load_scanner
 from rlpf import camera_consensus
 from rlpf.config import ConfigError, FinderConfig
-from rlpf.design import Design, DesignSpace, DesignTrack, design_marginal_covariance, polish
+from rlpf.design import (
+    Design,
+    DesignSpace,
+    DesignTrack,
+    design_marginal_covariance,
+    polish,
+    polish_least_squares,
+)
 from rlpf.fit import FitResult, refine, robust_cost
 from rlpf.geometry import point_segment_distance, sector, segments_in_L
 from rlpf.laserscan import LaserScan
@@ -697,7 +704,8 @@ class PalletFinder:
             design = new
             fit = refine(space.segments(design), ranges, angles, X, sigma,
                          coarse_scales=(), final_scale=scale, **budget)
-        X, polished = polish(space, design, fit.X_LP, ranges, angles, sigma, scale)
+        how = polish if cfg.fit_polish == "gauss-newton" else polish_least_squares
+        X, polished = how(space, design, fit.X_LP, ranges, angles, sigma, scale)
         moved = np.hypot(X.x - fit.X_LP.x, X.y - fit.X_LP.y)
         if moved < cfg.polish_max_move and np.all(np.isfinite(X.to_array())):
             fit, design = replace(fit, X_LP=Pose2(X.x, X.y, float(wrap_angle(X.yaw)))), polished

@@ -350,3 +350,30 @@ def test_detect_defaults_to_the_family_and_skips_bad_lines_on_request(tmp_path, 
     for d in docs:
         assert any(q["pallet"] == "block-1200x800-800" and abs(q["x"] - X.x) < 0.05
                    for q in d["detections"])
+
+
+def test_polish_and_its_least_squares_peer_reach_the_same_pose_and_design():
+    """The joint Gauss-Newton polish and scipy's least_squares on the same residuals, from the
+    bank's estimate at a pose 1 cm / 0.3 deg off, on a noise-free scan of another design: both
+    land near the truth and near each other."""
+    from rlpf.design import DesignSpace, _key, polish, polish_least_squares
+    from rlpf.geometry import predicted_ranges
+
+    f = find_family_face("block-1200x800-800")
+    space = DesignSpace.of(f, 0.07)
+    truth = {"row_depth_outer": 0.12, "row_depth_middle": 0.13, "column_width_outer": 0.12,
+             "column_width_centre": 0.13, "middle_row_offset": 0.01}
+    X = Pose2(2.2, 0.1, np.radians(6.0))
+    spec = load_scanner("nanoscan3")
+    angles = LaserScan.from_spec(spec, np.full(spec.num_beams, np.inf)).angles()
+    ranges, _ = predicted_ranges(space.segments(_key(truth)), X, angles)
+    start = X @ Pose2(0.01, -0.01, np.radians(0.3))
+    nominal = _key({k: f.family.ranges[k].nominal for k in truth})
+    bank, _, start = space.estimate(start, nominal, ranges, angles, 0.03)
+    out = [p(space, bank, start, ranges, angles, 0.008, 0.03)
+           for p in (polish, polish_least_squares)]
+    for Xp, d in out:
+        assert np.hypot(Xp.x - X.x, Xp.y - X.y) < 0.006
+        assert abs(Xp.yaw - X.yaw) < np.radians(0.3)
+        assert abs(dict(d)["column_width_outer"] - truth["column_width_outer"]) < 0.01
+    assert np.hypot(out[0][0].x - out[1][0].x, out[0][0].y - out[1][0].y) < 0.006

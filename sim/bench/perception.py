@@ -290,12 +290,15 @@ def speed_peers(quick: bool, seed: int) -> dict:
     """The hand-written fast paths beside their library peers, same scenes (S300, the
     1200 x 800 family in an as-built world, one pallet), interleaved scene by scene: the
     compiled casts (numba) against numpy, the batched compass search against scipy's
-    Nelder-Mead. Ratio = median time / median time of the default."""
+    Nelder-Mead, the joint Gauss-Newton polish against scipy's least_squares. Ratio =
+    median time / median time of the default (a candidate that passes costs its restarts too,
+    so read the times with the detections)."""
     spec = load_scanner("s300")
     variants = {"default (compiled casts, compass)": (FinderConfig(), True),
                 "numpy casts (kernels off)": (FinderConfig(), False),
                 "scipy Nelder-Mead search": (FinderConfig(fit_direct_search="nelder-mead"),
-                                             True)}
+                                             True),
+                "scipy least_squares polish": (FinderConfig(fit_polish="least-squares"), True)}
     finders = {k: PalletFinder(["block-1200x800-800"], spec, cfg)
                for k, (cfg, _) in variants.items()}
     times: dict[str, list[float]] = {k: [] for k in variants}
