@@ -58,7 +58,7 @@ def test_deterministic_budget_limits_iterations_and_models_time(planner, params)
     res = planner.plan(z0, PALLET, warm=False)
     o = planner.last_options
     assert res.ok and o.fallback and o.time_limit is None
-    assert res.method == "ipm" and res.iterations > 0
+    assert res.method == planner.settings.cold_method and res.iterations > 0
     assert res.compute_time == pytest.approx(res.iterations * cfg.iteration_time
                                              + cfg.plan_check_time)
     warm = planner.plan(_state(res, params, 0.1), PALLET, time_limit=0.09)

@@ -15,7 +15,15 @@ import numpy as np
 
 from docking.dynamics import NX, U, VehicleParams
 from docking.guess import engagement_pose
-from docking.ocp import DockingOcp, DockingPlan, OcpSettings, OcpWeights, PlanStatus, SolveOptions
+from docking.ocp import (
+    INTERFACE_METHODS,
+    DockingOcp,
+    DockingPlan,
+    OcpSettings,
+    OcpWeights,
+    PlanStatus,
+    SolveOptions,
+)
 from models.errors import RlpfDockError
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
@@ -197,8 +205,8 @@ class DockingPlanner:
         the OCP does not report them past the fallback)."""
         if plan is None:
             return 0
-        if plan.iterations is not None and plan.solver == "ipm":
-            return int(plan.iterations)
+        if plan.iterations is not None and plan.solver in INTERFACE_METHODS:
+            return int(plan.iterations)  # the interface solvers' (IPOPT's count alike)
         st = self.ocp.settings
         return int(st.ipm_cold_max_iter * len(st.cold_guess_speeds))
 
@@ -207,7 +215,7 @@ class DockingPlanner:
         iteration, ``nlp_fallback_time`` for a fallback to the NLP solver, and the plan's
         checks (``plan_check_time``)."""
         cfg = self.cfg
-        nlp = cfg.nlp_fallback_time if method not in ("", "ipm") else 0.0
+        nlp = cfg.nlp_fallback_time if method not in ("", *INTERFACE_METHODS) else 0.0
         return iterations * cfg.iteration_time + nlp + cfg.plan_check_time
 
     def reset(self) -> None:
