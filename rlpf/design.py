@@ -332,7 +332,10 @@ def polish(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
                                                                 sil[ok], d_dp[ok])])
                 H, g = H + G.T @ G * w_b, g + G.T @ e_s * w_b
         H[3:, 3:] += _prior(space, keys)
-        dx = np.linalg.solve(H + 1e-12 * np.eye(len(H)), g)
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g))):
+            break
+        # minimum-norm step: a direction the scan does not observe stays where it is
+        dx = np.linalg.lstsq(H, g, rcond=1e-12)[0]
         X_LP = Pose2(X_LP.x + dx[0], X_LP.y + dx[1], X_LP.yaw + dx[2])
         for k, dk in zip(keys, dx[3:], strict=True):
             cur[k] = round(float(np.clip(cur[k] + dk, rg[k].lo, rg[k].hi)), 4)
@@ -452,10 +455,20 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
         G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp),
                        _side_corner_columns(segs, X_LP, sil, d_dp, sides)])
         H += G.T @ G * w_b
+    return _schur_pose_covariance(H, keys)
+
+
+def _schur_pose_covariance(H: np.ndarray, keys: list[str]) -> tuple[np.ndarray, dict]:
+    """Pose covariance (3x3) from the joint information H (pose first) by the Schur
+    complement, and the design variances; NaN where H does not determine them (the finder
+    then rejects the fit as too uncertain)."""
     A, B, D = H[:3, :3], H[:3, 3:], H[3:, 3:]
-    cov = np.linalg.inv(H + 1e-12 * np.eye(len(H)))
-    var = {k: float(cov[3 + j, 3 + j]) for j, k in enumerate(keys)}
-    return np.linalg.inv(A - B @ np.linalg.solve(D, B.T)), var
+    try:
+        cov = np.linalg.inv(H + 1e-12 * np.eye(len(H)))
+        pose = np.linalg.inv(A - B @ np.linalg.solve(D, B.T))
+    except np.linalg.LinAlgError:
+        return np.full((3, 3), np.nan), {k: float("nan") for k in keys}
+    return pose, {k: float(cov[3 + j, 3 + j]) for j, k in enumerate(keys)}
 
 
 MIN_SIDE_TOLERANCE = 1e-4  # m, floor of a side's offset prior (a family of exact blocks)

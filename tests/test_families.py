@@ -377,3 +377,31 @@ def test_polish_and_its_least_squares_peer_reach_the_same_pose_and_design():
         assert abs(Xp.yaw - X.yaw) < np.radians(0.3)
         assert abs(dict(d)["column_width_outer"] - truth["column_width_outer"]) < 0.01
     assert np.hypot(out[0][0].x - out[1][0].x, out[0][0].y - out[1][0].y) < 0.006
+
+
+def test_polish_and_covariance_survive_scans_that_do_not_determine_the_pose():
+    """A handful of beams on one block face (the pose along the face and the design are not
+    observed): the polish takes minimum-norm steps instead of raising, and the marginal
+    covariance is finite or NaN (then the finder rejects the fit), never an exception."""
+    from rlpf.design import DesignSpace, _key, design_marginal_covariance, polish
+    from rlpf.geometry import predicted_ranges
+
+    f = find_family_face("block-1200x800-800")
+    space = DesignSpace.of(f, 0.07)
+    nominal = _key({k: f.family.ranges[k].nominal for k in f.family.ranges
+                    if k in dict(space.first_looks()[1])})
+    X = Pose2(2.0, 0.0, 0.0)
+    spec = load_scanner("nanoscan3")
+    angles = LaserScan.from_spec(spec, np.full(spec.num_beams, np.inf)).angles()
+    full, hit = predicted_ranges(space.segments(nominal), X, angles)
+    rng = np.random.default_rng(3)
+    for n in (3, 4, 6):
+        on = np.flatnonzero(np.isfinite(full))
+        keep = on[len(on) // 2: len(on) // 2 + n]
+        ranges = np.full(len(angles), np.inf)
+        ranges[keep] = full[keep] + rng.normal(0, 0.005, n)
+        Xp, d = polish(space, nominal, X, ranges, angles, 0.008, 0.03)
+        assert np.all(np.isfinite(Xp.to_array())) and set(dict(d)) == set(dict(nominal))
+        cov, _ = design_marginal_covariance(space, d, Xp, ranges, angles, 0.008, 0.03,
+                                            np.eye(3) * 1e6)
+        assert cov.shape == (3, 3)
