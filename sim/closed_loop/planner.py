@@ -112,6 +112,7 @@ class DockingPlanner:
                                     accuracy_pos=cfg.plan_accuracy_pos,
                                     accuracy_yaw=float(np.radians(cfg.plan_accuracy_yaw_deg)))
         self.ocp = DockingOcp(spec, self.settings, weights=self.weights(cfg), params=params)
+        self.ocp.prepare(levels=0)  # IPOPT built here, not inside the first plan's CPU time
         self.has_plan = False
         self.last_options: SolveOptions | None = None  # of the last call (for inspection)
         self._cold_options = dict(self.ocp.solver_options)
