@@ -64,6 +64,14 @@ class PalletEstimate:
     def age(self, t: float) -> float:
         return float(t - self.stamp)
 
+    def __deepcopy__(self, memo) -> PalletEstimate:
+        """Own arrays and history list; the history's records (tuples) are shared. (Drake
+        copies abstract values around every update: a recursive copy of the growing history
+        cost more than the filter.)"""
+        return PalletEstimate(self.mean.copy(), self.cov.copy(), self.stamp, self.n_used,
+                              self.n_rejected, self.last_d2, list(self.history),
+                              self.ambiguous_in_row, self.n_ambiguous, self.reinits)
+
 
 class PalletPoseFilter:
     """The filter itself (no Drake): ``predict(distance)``, ``update(z, R, t) -> bool``."""
@@ -116,13 +124,13 @@ class PalletPoseFilter:
         """An independent copy (the system keeps one per Context state)."""
         new = object.__new__(PalletPoseFilter)
         new.__dict__.update(self.__dict__)
-        e = self.est
-        new.est = PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used, e.n_rejected,
-                                 e.last_d2, list(e.history), e.ambiguous_in_row,
-                                 e.n_ambiguous, e.reinits)
+        new.est = self.est.__deepcopy__({})
         new._P = self._P.copy()
         new.prior_mean, new.prior_cov = self.prior_mean.copy(), self.prior_cov.copy()
         return new
+
+    def __deepcopy__(self, memo) -> PalletPoseFilter:
+        return self.copy()  # (the config is shared: it is never changed)
 
     def prior_d2(self, z: np.ndarray, R: np.ndarray) -> float:
         """Mahalanobis d^2 of a detection to the target's prior (with the drift since)."""
