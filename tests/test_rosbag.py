@@ -197,7 +197,7 @@ def test_image_topic_feeds_the_camera_consensus_as_an_image_file(tmp_path, capsy
 
     from sim.camera import CameraRenderer
 
-    sc = build_scenario("single-pallet", 1)  # ambiguous for the laser alone
+    sc = build_scenario("single-pallet", 1)  # was ambiguous for the laser alone
     r, _ = sc.scan(SPEC, np.random.default_rng(1))
     f32 = [float(np.float32(v)) for v in (SPEC.angle_min, SPEC.angle_increment,
                                           SPEC.range_min, SPEC.range_max)]
@@ -212,7 +212,11 @@ def test_image_topic_feeds_the_camera_consensus_as_an_image_file(tmp_path, capsy
     got = detect_lines(capsys, log, "--image-topic", "/camera/image_raw", "--camera",
                        "default-640x480")[0]
     assert got["image_stamp_ns"] == T0 + 10_000_000
-    assert any("camera" in c for c in want["candidates"])  # the image decided something
+    # the pixels the consensus gets from the log are the file's (whatever it then decides)
+    from rlpf.image_io import read_image
+
+    (_, paired), = list(scans_with_images(log, "/scan", "/camera/image_raw"))
+    assert np.array_equal(paired.image, read_image(png)) and np.array_equal(paired.image, img)
     assert got["detections"] == want["detections"]
     def untimed(cands):  # the consensus' own run time differs between two runs
         return [{**c, "camera": {k: v for k, v in c["camera"].items() if k != "time_ms"}}
