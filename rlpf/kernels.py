@@ -93,28 +93,6 @@ def _robust(ranges, rh, s):
 
 
 @_jit
-def _costs_poses(segs, poses, angles, ranges, s, out):
-    """Robust cost of one design at K poses (K, 3): into out (K,)."""
-    n = angles.shape[0]
-    rh = np.empty(n)
-    hit = np.empty(n, dtype=np.int64)
-    for k in range(poses.shape[0]):
-        _ranges(segs, poses[k, 0], poses[k, 1], poses[k, 2], angles, rh, hit)
-        out[k] = _robust(ranges, rh, s)
-
-
-@_jit
-def _costs_designs(segs, x, y, yaw, angles, ranges, s, out):
-    """Robust cost of D designs (D, m, 2, 2) at one pose: into out (D,)."""
-    n = angles.shape[0]
-    rh = np.empty(n)
-    hit = np.empty(n, dtype=np.int64)
-    for d in range(segs.shape[0]):
-        _ranges(segs[d], x, y, yaw, angles, rh, hit)
-        out[d] = _robust(ranges, rh, s)
-
-
-@_jit
 def _costs_grid(segs, poses, angles, ranges, s, out):
     """Robust cost of D designs (D, m, 2, 2) at K poses (K, 3): into out (D, K)."""
     n = angles.shape[0]
@@ -153,17 +131,13 @@ def robust_cost(segs: np.ndarray, x: float, y: float, yaw: float, angles: np.nda
 def robust_costs_designs(segs: np.ndarray, x: float, y: float, yaw: float,
                          angles: np.ndarray, meas: np.ndarray, s: float) -> np.ndarray:
     """Compiled ``robust_costs``: D designs at one pose, (D,)."""
-    out = np.empty(segs.shape[0])
-    _costs_designs(segs, float(x), float(y), float(yaw), angles, meas, float(s), out)
-    return out
+    return robust_costs_grid(segs, np.array([[x, y, yaw]], dtype=float), angles, meas, s)[:, 0]
 
 
 def robust_costs_poses(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
                        meas: np.ndarray, s: float) -> np.ndarray:
     """Robust cost of one design at K poses (K, 3: x, y, yaw of X_LP), (K,)."""
-    out = np.empty(len(poses))
-    _costs_poses(segs, np.ascontiguousarray(poses, dtype=float), angles, meas, float(s), out)
-    return out
+    return robust_costs_grid(segs[None], poses, angles, meas, s)[0]
 
 
 def robust_costs_grid(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
