@@ -17,6 +17,7 @@ Modules (one job each):
 * :mod:`.scenario` -- docking scenarios: scene, start pose, rough initial pallet estimate.
 * :mod:`.diagram` -- ``build_closed_loop`` / ``run_closed_loop``: wiring and the Simulator.
 * :mod:`.export` -- the executed steer profile in docking/profile.py's CSV/JSON formats.
+* :mod:`.faults` -- injected faults (laser, camera, solver, odometry, world) and their draws.
 
 Frames: W world (sim.world), O odometry frame (coincides with W at the start; the controller
 only knows O), V vehicle (rear-wheel centre, x towards the forks), L laser, P pallet (entry-face
