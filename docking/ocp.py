@@ -113,9 +113,11 @@ UNREACHABLE_CANDIDATES = (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
 # SNOPT / IPOPT (quasi-Newton) on the MathematicalProgram (``OcpSettings.solver``)
 INTERFACE_METHODS = ("ipm", "ipopt_exact")
 METHODS = (*INTERFACE_METHODS, "nlp")
-# the fastest at equal success, measured by ``bench ocp`` (issue 12; 150 problems per N):
-# cold, IPOPT with exact Hessians (N = 40: 2 failures in 150 against the interior point's 12,
-# and faster at N = 20 / 40); warm, the interior point (~0.6x IPOPT's time at N = 40 / 80)
+# the fastest at equal success, measured by ``bench ocp`` (issue 12; docs/vehicle_model.md):
+# cold, IPOPT with exact Hessians (50 problems per N: 50 / 50 / 50 checked plans at N = 20 /
+# 40 / 80 against the interior point's 48 / 49 / 48, the interior point 1.7-2.4x its CPU
+# time); warm, the interior point (0.81 / 0.63 / 0.62x IPOPT's time; it failed 4 / 0 / 1 of
+# 50 warm re-solves, IPOPT 1 / 0 / 0: not equal at N = 20)
 MEASURED_COLD_METHOD = "ipopt_exact"
 MEASURED_WARM_METHOD = "ipm"
 
