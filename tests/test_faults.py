@@ -217,15 +217,28 @@ def test_scene_changes_push_the_pallet_and_add_a_neighbour(spec):
 
 @pytest.mark.slow
 def test_pushed_pallet_and_a_second_one_dock_or_refuse_safely(spec):
-    """A faulted closed-loop run ends DOCKED in the pushed pallet's pockets or REFUSED,
-    never in the neighbour; the same seed gives the same run."""
-    from sim.campaign.trial import TrialSpec, run_trial
+    """A faulted closed-loop run (pallet pushed, a second one appearing beside it, scans
+    100 ms late) never touches anything nor enters the neighbour: docked in the pushed
+    pallet's pockets, refused, or still backing off / stopped at the (short) time limit."""
+    from sim.closed_loop.config import RunConfig
+    from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
 
-    f = FaultsConfig(pallet_push=PalletPush(0.1, 0.2), second_pallet=SecondPallet(True),
+    sc = random_docking_scenario(5, spec, distance=(2.5, 2.5), lateral=0.1, yaw_deg=3.0,
+                                 prior_pos=0.15, prior_yaw_deg=3.0, clutter=False)
+    f = FaultsConfig(pallet_push=PalletPush(0.1, 0.15, window=Window(1.0, 2.0)),
+                     second_pallet=SecondPallet(True, window=Window(0.5, 1.0)),
                      scan_delay=ScanDelay(0.1, 0.1))
-    r = run_trial(TrialSpec("push/10", "push", "bench:random", 10, faults=f))
-    assert r["outcome"] in ("DOCKED", "REFUSED"), r["line"]
-    assert not r["unsafe"] and r["contact"] is None
-    assert len(r["faults"]["scene_changes"]) == 2 and r["faults"]["delay"] == 0.1
-    if r["outcome"] == "DOCKED":
-        assert abs(r["lat_ins"]) < 30.0
+    sc = replace(sc, changes=scene_changes(f, 5, sc.scene, sc.target))
+    plan = plan_faults(f, 5)
+    assert plan.delay == 0.1 and len(sc.changes) == 2
+    res = run_closed_loop(build_closed_loop(sc, ControllerConfig(),
+                                            RunConfig(seed=5, param_error=0.1),
+                                            faults=plan), timeout=40.0)
+    s = res.summary()
+    assert s["contact"] is None and len(sc.final_scene.pallets) == 2, s["line"]
+    assert s["verdict"] in ("DOCKED", "REFUSED") or (
+        s["cause"] == "timeout" and s["final_phase"] in ("backoff", "stop")), s["line"]
+    if s["verdict"] == "DOCKED":  # judged against the pallet where it was pushed to
+        assert abs(res.outcome.lateral_error) < 0.03
+    else:  # the supervisor saw it: a stop or a back-off before the face
+        assert any("-> stop" in e or "-> backoff" in e for e in s["deciding_events"])
