@@ -409,13 +409,7 @@ class PalletFinder:
             self._consensus(c, ctx)
             if c.status == REJECTED:  # the camera said no: it claims nothing
                 return False
-        if c.status == ACCEPTED and any(
-                d.X_LP is not c.X_LP and not self._same_body_pose(c, d.pallet, d.X_LP)
-                and convex_polygons_intersect(footprint(self._model(d.pallet), d.X_LP),
-                                              footprint(self._model(c.pallet), c.X_LP))
-                for d in ctx.detections):
-            c.status, c.reason = REJECTED, (
-                "overlaps another accepted pallet: contradictory hypotheses")
+        if c.status == ACCEPTED and self._contradicted(c, ctx):
             return False
         ctx.claimed.append(c)
         if c.status == ACCEPTED:
@@ -523,6 +517,27 @@ class PalletFinder:
         if self._same(c.X_LP, k.X_LP, True) or c.status == REJECTED or k.status == REJECTED:
             return False
         return min(c.pcp or 0.0, k.pcp or 0.0) >= cfg.pcp_accept - cfg.alternative_pcp_margin
+
+    def _contradicted(self, c: Candidate, ctx: ScanContext) -> bool:
+        """An accepted candidate whose footprint overlaps an accepted detection of another body
+        (two pallets cannot share floor): contradictory hypotheses, both confirmed (by the laser
+        or the camera), so neither is trusted. Both are rejected and the detection withdrawn;
+        the earlier keeps its points claimed. (Keeping the first one accepted docked a
+        candidate straddling two pallets side by side whenever it was judged first.)"""
+        clash = [k for k in ctx.claimed if k.status == ACCEPTED and k.X_LP is not c.X_LP
+                 and not self._same_body_pose(c, k.pallet, k.X_LP)
+                 and convex_polygons_intersect(footprint(self._model(k.pallet), k.X_LP),
+                                               footprint(self._model(c.pallet), c.X_LP))]
+        for k in clash:
+            k.status, k.reason = REJECTED, (
+                f"contradicted by an overlapping confirmed {c.pallet} at ({c.X_LP.x:.3f}, "
+                f"{c.X_LP.y:.3f}): contradictory hypotheses, neither is trusted")
+            ctx.drop_detection(k)
+        if clash:
+            c.status, c.reason = REJECTED, (
+                f"overlaps the confirmed {clash[0].pallet} at ({clash[0].X_LP.x:.3f}, "
+                f"{clash[0].X_LP.y:.3f}): contradictory hypotheses, neither is trusted")
+        return bool(clash)
 
     def _same(self, a: Pose2, b: Pose2, same_type: bool) -> bool:
         cfg = self.config

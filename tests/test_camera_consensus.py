@@ -362,3 +362,22 @@ def test_prepared_image_gives_the_same_verdict(pallet_case):
         assert shared.to_dict() | {"time_ms": 0} == direct.to_dict() | {"time_ms": 0}
     bad = cc.prepare_image(np.zeros_like(img), CAM, pts)
     assert not cc.consensus(bad, CAM, MODEL, X_LP, H).accepted
+
+
+def test_two_confirmed_overlapping_hypotheses_are_both_refused(renderer):
+    """two-pallets seed 4, nanoScan3, the 1200 x 800 family: a candidate straddling the two
+    pallets (one block spacing off the right one) and the left pallet, overlapping, are both
+    confirmed by the camera. Keeping the one judged first accepted the straddler; now neither
+    is trusted and nothing off a true pallet is reported."""
+    from sim.scenarios import build_scenario
+
+    spec = load_scanner("nanoscan3")
+    sc = build_scenario("two-pallets", seed=4)
+    r, _ = sc.scan(spec, np.random.default_rng(4))
+    finder = PalletFinder(["block-1200x800-800", "block-1200x800-1200"], spec)
+    res = finder.find(LaserScan.from_spec(spec, r), image=renderer.render(sc), camera=CAM)
+    truth = [sc.X_LP(i) for i in range(len(sc.pallets))]
+    for d in res.detections:
+        assert min(np.hypot(d.X_LP.x - t.x, d.X_LP.y - t.y) for t in truth) < 0.05
+    contradicted = [c for c in res.candidates if "neither is trusted" in c.reason]
+    assert len(contradicted) >= 2 and all(c.status == REJECTED for c in contradicted)
