@@ -77,6 +77,8 @@ class FinderConfig:
     laser_tilt_max_deg: float = 0.75
     max_board_points: int = 2  # ... but this many of them make a candidate ambiguous (a low
     #   scan plane on a pallet, or boxes deeper than blocks: a 2D scan cannot tell)
+    face_overrun_points: int = 1  # points on the face line past its end (rlpf.pcp.face_overrun)
+    #   that make an accepted candidate ambiguous (row-shifted fits: 3 cm along the face)
     corridor_length: float = 1.0  # m in front of the entry face that must be free to dock
     corridor_points: int = 2  # real points in the corridor (no mixed pixels) that block it
     design_rounds: int = 2  # design estimate + pose refit rounds for a pallet family

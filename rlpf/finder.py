@@ -43,6 +43,7 @@ from rlpf.orientations import FaceLine, find_face_lines_local
 from rlpf.pcp import (
     PcpResult,
     corridor_points,
+    face_overrun,
     free_space_conflicts,
     percentage_of_coupled_points,
 )
@@ -624,11 +625,24 @@ class PalletFinder:
         ctx.timing["pcp"] += time.perf_counter() - t
         pr = replace(pr, n_conflicts=conflicts)
         c.pcp_result, c.pcp, c.n_simulated = pr, pr.pcp, pr.n_simulated
+        overrun = face_overrun(fit.X_LP, ctx.points[free], m, self.sensor.noise.range_sigma,
+                               self.sensor.angle_increment * np.hypot(fit.X_LP.x, fit.X_LP.y))
         c.status, c.reason = self._gate(c, fit, pr)
+        self._downgrade(c, n_boards, overrun, in_corridor)
+
+    def _downgrade(self, c: Candidate, n_boards: int, overrun: int, in_corridor: int) -> None:
+        """Laser findings that make a passing candidate ambiguous (grazed boards, a face
+        running on past the model's end) or blocked (its approach corridor)."""
+        cfg = self.config
         if c.status == ACCEPTED and n_boards >= cfg.max_board_points:
             c.status, c.reason = AMBIGUOUS, (
                 f"{n_boards} scan points where only a grazed bottom board (a low scan plane) "
                 "or blocks deeper than a pallet's explain them; needs the camera consensus")
+        if c.status == ACCEPTED and overrun >= cfg.face_overrun_points:
+            c.status, c.reason = AMBIGUOUS, (
+                f"{overrun} scan point(s) on the entry-face line beyond its end: the face is "
+                "longer than the model or the pose is shifted along it; needs the camera "
+                "consensus")
         if c.status in (ACCEPTED, AMBIGUOUS) and in_corridor >= cfg.corridor_points:
             c.status, c.reason = BLOCKED, (
                 f"{in_corridor} scan points in the approach corridor (within "

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from models.frames import Pose2
+from models.frames import Pose2, wrap_angle
 from models.pallet import PalletModel, rectangles_to_segments
 from rlpf.geometry import point_segment_distance, predicted_ranges, sector, segments_in_L
 
@@ -117,3 +117,26 @@ def corridor_points(X_LP: Pose2, points_L: np.ndarray, model: PalletModel, lengt
     p_P = X_LP.inverse() @ points_L
     return (p_P[:, 0] > -length) & (p_P[:, 0] < -distance) & (
         np.abs(p_P[:, 1]) < model.width / 2)
+
+
+FACE_END_SLACK = 0.005  # m, the face ends' own tolerance (footprint and block sides)
+
+
+def face_overrun(X_LP: Pose2, points_L: np.ndarray, model: PalletModel, range_sigma: float,
+                 beam_spacing: float) -> int:
+    """Real points on the entry-face line (|x_P| < 3 sigma + 1 cm) beyond either end of the
+    face by more than the beam spacing at the face (m), the lateral spread of the range noise
+    along an oblique beam (3 sigma |sin(view angle)|) and ``FACE_END_SLACK``: a face that
+    runs on past the model's is longer than the model or the pose is shifted along it (a
+    row-shifted fit that explains the blocks it sees). Returns the larger count of the two
+    ends."""
+    if len(points_L) == 0:
+        return 0
+    p_P = X_LP.inverse() @ points_L
+    view = float(wrap_angle(X_LP.yaw - np.arctan2(X_LP.y, X_LP.x)))
+    margin = beam_spacing + 3 * range_sigma * abs(np.sin(view)) + FACE_END_SLACK
+    on = np.abs(p_P[:, 0]) < 3 * range_sigma + 0.01
+    y = p_P[on, 1]
+    half = model.width / 2
+    near = np.abs(y) < half + 0.15
+    return int(max(np.sum(near & (y > half + margin)), np.sum(near & (y < -half - margin))))

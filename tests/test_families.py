@@ -405,3 +405,27 @@ def test_polish_and_covariance_survive_scans_that_do_not_determine_the_pose():
         cov, _ = design_marginal_covariance(space, d, Xp, ranges, angles, 0.008, 0.03,
                                             np.eye(3) * 1e6)
         assert cov.shape == (3, 3)
+
+
+def test_a_face_running_on_past_the_model_flags_a_shifted_fit():
+    """Scan points of a pallet's entry face: at the true pose none lie past the model's face
+    ends; at a pose 3 cm along the face (a row-shifted fit) some do."""
+    from rlpf.design import DesignSpace
+    from rlpf.geometry import predicted_ranges
+    from rlpf.pcp import face_overrun
+
+    spec = load_scanner("warehouse-log-0.25deg")
+    space = DesignSpace.of(find_family_face("block-1200x800-1200"), 0.07)
+    X = Pose2(2.0, 0.1, np.radians(10.0))
+    angles = LaserScan.from_spec(spec, np.full(spec.num_beams, np.inf)).angles()
+    r, _ = predicted_ranges(space.segments(()), X, angles)
+    rng = np.random.default_rng(2)
+    ok = np.isfinite(r)
+    rr = r[ok] + rng.normal(0, spec.noise.range_sigma, ok.sum())
+    pts = np.stack([rr * np.cos(angles[ok]), rr * np.sin(angles[ok])], axis=1)
+    spacing = spec.angle_increment * np.hypot(X.x, X.y)
+    m = space.model(())
+    assert face_overrun(X, pts, m, spec.noise.range_sigma, spacing) == 0
+    for dy in (-0.03, 0.03):
+        shifted = X @ Pose2(0.0, dy, 0.0)
+        assert face_overrun(shifted, pts, m, spec.noise.range_sigma, spacing) >= 1
