@@ -198,8 +198,13 @@ def test_cli_detect(tmp_path, capsys):
     png = tmp_path / "debug.png"
     assert main(["detect", str(f), "--pallet", "epal-800", "--pallet", "epal-1200",
                  "--png", str(png)]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[0])
-    assert set(out) >= {"detections", "candidates", "timing_ms"}
+    first = capsys.readouterr().out.strip().splitlines()[0]
+    out = json.loads(first)
+    assert set(out) >= {"detections", "candidates"} and "timing_ms" not in out
+    assert main(["detect", str(f), "--pallet", "epal-800", "--pallet", "epal-1200"]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[0] == first  # same bytes again
+    assert main(["detect", str(f), "--pallet", "epal-800", "--timing"]) == 0
+    assert "timing_ms" in json.loads(capsys.readouterr().out.strip().splitlines()[0])
     det = out["detections"][0]
     assert set(det) >= {"pallet", "x", "y", "yaw", "pcp", "status", "reason", "covariance"}
     assert det["pallet"] == "epal-800" and abs(det["x"] - X.x) < 0.03

@@ -61,6 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--png", help="draw the stages of the first scan (the paper's Figs. 3-5; "
                    "with --image also <name>-camera.png, Figs. 10 and 11)")
     p.add_argument("--force", action="store_true", help="overwrite --png")
+    p.add_argument("--timing", action="store_true", help="add each scan's stage times "
+                   "(timing_ms, wall ms of this run: the output is then not reproducible)")
     p.add_argument("--skip-bad", action="store_true", help="a .jsonl: skip bad lines (each "
                    "reported on stderr with its file:line) instead of stopping at the first")
 
@@ -108,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"rlpf-dock detect: warning: {pair.error}; ambiguous candidates of "
                       f"the scan at {scan.stamp:.3f} s will be rejected", file=sys.stderr)
         res = finder.find(scan, image=img, camera=camera)
-        line = _line(res, scan, pair, ros)
+        line = _line(res, scan, pair, ros, args.timing)
         if args.out is None:
             print(line)
             sys.stdout.flush()
@@ -167,7 +169,9 @@ def _source(args: argparse.Namespace, ros: bool):
         print(f"rlpf-dock detect: skipped: {e}", file=sys.stderr)
 
 
-def _line(res, scan, pair, ros: bool) -> str:
+def _line(res, scan, pair, ros: bool, timing: bool) -> str:
+    """One output line; the CPU time of the stages only with ``--timing`` (without it, the
+    same scans give the same bytes on any machine)."""
     out = {"stamp": scan.stamp, "frame_id": scan.frame_id}
     if ros:
         from sim.io.rosbag import scan_ns
@@ -176,7 +180,10 @@ def _line(res, scan, pair, ros: bool) -> str:
         if pair is not None:
             out["image_stamp_ns"] = pair.stamp_ns
     out.update(res.to_dict())
-    out["timing_ms"] = {k: round(v, 3) for k, v in out["timing_ms"].items()}
+    if timing:
+        out["timing_ms"] = {k: round(v, 3) for k, v in out["timing_ms"].items()}
+    else:
+        del out["timing_ms"]
     return json.dumps(out)
 
 
