@@ -522,13 +522,19 @@ class PalletFinder:
     def _contradicted(self, c: Candidate, ctx: ScanContext) -> bool:
         """An accepted candidate whose footprint overlaps an accepted detection of another body
         (two pallets cannot share floor): contradictory hypotheses, both confirmed (by the laser
-        or the camera), so neither is trusted. Both are rejected and the detection withdrawn;
-        the earlier keeps its points claimed. (Keeping the first one accepted docked a
-        candidate straddling two pallets side by side whenever it was judged first.)"""
+        or the camera), so neither is trusted: both are rejected and the detection withdrawn
+        (the earlier keeps its points claimed; keeping the first one accepted docked a candidate
+        straddling two pallets side by side whenever it was judged first). A candidate that
+        overlaps two or more accepted pallets (which agree with each other) is rejected alone."""
         clash = [k for k in ctx.claimed if k.status == ACCEPTED and k.X_LP is not c.X_LP
                  and not self._same_body_pose(c, k.pallet, k.X_LP)
                  and convex_polygons_intersect(footprint(self._model(k.pallet), k.X_LP),
                                                footprint(self._model(c.pallet), c.X_LP))]
+        if len(clash) >= 2:  # it contradicts several pallets that agree with each other
+            c.status, c.reason = REJECTED, (
+                f"overlaps {len(clash)} confirmed pallets that do not overlap each other: "
+                "contradictory hypotheses, the pallets are kept")
+            return True
         for k in clash:
             k.status, k.reason = REJECTED, (
                 f"contradicted by an overlapping confirmed {c.pallet} at ({c.X_LP.x:.3f}, "
