@@ -441,7 +441,8 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
         return np.linalg.inv(info_pose), {}
     _, J_p, J_d, keys, hit, a_ok = jac
     segs = space.segments(design)
-    sides = _seen_sides(hit, silhouette_corners(segs, X_LP, angles))
+    sc = silhouette_corners(segs, X_LP, angles)
+    sides = _seen_sides(hit, sc)
     w = 1.0 / max(range_sigma, 1e-4) ** 2
     J = np.hstack([J_p, J_d, _side_range_columns(segs, X_LP, a_ok, hit, sides)])
     H = J.T @ J * w
@@ -449,7 +450,6 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
     H[3:3 + nd, 3:3 + nd] += _prior(space, keys)
     tol = max(space.family.family.block_tolerance, MIN_SIDE_TOLERANCE)
     H[3 + nd:, 3 + nd:] += np.eye(len(sides)) / tol**2
-    sc = silhouette_corners(segs, X_LP, angles)
     if sc is not None:
         sil, g_p, d_dp, w_b = sc
         G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp),
@@ -481,8 +481,14 @@ def _seen_sides(hit: np.ndarray, sc) -> np.ndarray:
     seen = set(int(j) for j in hit)
     if sc is not None:
         for j in sc[0]:
-            seen |= {int(j), int(4 * (j // 4) + (j - 1) % 4)}
+            seen |= set(_corner_sides(j))
     return np.array(sorted(seen), dtype=int)
+
+
+def _corner_sides(j: int) -> tuple[int, int]:
+    """The two sides of the corner that starts segment j: side j and the one before it in
+    the same rectangle (4 segments per block)."""
+    return int(j), int(4 * (j // 4) + (j - 1) % 4)
 
 
 def _side_normals_L(segs: np.ndarray, X_LP: Pose2, sides: np.ndarray) -> np.ndarray:
@@ -511,7 +517,7 @@ def _side_corner_columns(segs: np.ndarray, X_LP: Pose2, sil: np.ndarray, d_dp: n
     col = {int(j): k for k, j in enumerate(sides)}
     out = np.zeros((len(sil), len(sides)))
     for i, j in enumerate(sil):
-        for side in (int(j), int(4 * (j // 4) + (j - 1) % 4)):
+        for side in _corner_sides(j):
             out[i, col[side]] = d_dp[i] @ n_L[col[side]]
     return out
 

@@ -28,7 +28,6 @@ from rlpf.geometry import (
     _f64,
     point_segment_distance,
     predicted_ranges,
-    predicted_ranges_batch,
     range_jacobian,
     sector,
     segments_in_L,
@@ -60,13 +59,8 @@ def robust_cost(x: np.ndarray, segments_P, angles, ranges, s: float) -> float:
 def robust_costs(x: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float
                  ) -> np.ndarray:
     """``robust_cost`` of D designs (segments (D, m, 2, 2), same m) at one pose: (D,)."""
-    if kernels.ENABLED:
-        return kernels.robust_costs_designs(_f64(segments_P), x[0], x[1], x[2], _f64(angles),
-                                            _f64(ranges), s)
-    rh = predicted_ranges_batch(segments_P, Pose2(*x), angles)
-    with np.errstate(invalid="ignore"):
-        e = np.where(np.isfinite(rh), np.minimum(np.abs(ranges[None, :] - rh), 10 * s), np.inf)
-    return np.mean(1.0 - np.exp(-0.5 * (e / s) ** 2), axis=1)
+    return robust_costs_grid(np.asarray(x, dtype=float)[None], segments_P, angles, ranges,
+                             s)[:, 0]
 
 
 def robust_costs_grid(poses: np.ndarray, segments_P: np.ndarray, angles, ranges, s: float

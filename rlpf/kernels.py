@@ -128,12 +128,6 @@ def robust_cost(segs: np.ndarray, x: float, y: float, yaw: float, angles: np.nda
     return float(_robust(meas, r, float(s)))
 
 
-def robust_costs_designs(segs: np.ndarray, x: float, y: float, yaw: float,
-                         angles: np.ndarray, meas: np.ndarray, s: float) -> np.ndarray:
-    """Compiled ``robust_costs``: D designs at one pose, (D,)."""
-    return robust_costs_grid(segs, np.array([[x, y, yaw]], dtype=float), angles, meas, s)[:, 0]
-
-
 def robust_costs_poses(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
                        meas: np.ndarray, s: float) -> np.ndarray:
     """Robust cost of one design at K poses (K, 3: x, y, yaw of X_LP), (K,)."""
