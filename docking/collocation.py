@@ -92,6 +92,37 @@ def f_values(zk: np.ndarray, wk: np.ndarray, params: VehicleParams) -> np.ndarra
     return f
 
 
+def rk4_foh(z: np.ndarray, w0: np.ndarray, w1: np.ndarray, h: float, m: int,
+            params: VehicleParams) -> np.ndarray:
+    """The 11 vehicle states (P, 11) after m RK4 steps of h (s) from z (P, 11), the inputs
+    linear from w0 to w1 (P, 2) over the m steps (every segment of a first-order-hold plan
+    at once): the compiled kernels' loop, or :func:`rk4_foh_numpy` (bit-for-bit the same)."""
+    k = compiled.kernels()
+    if k is not None:
+        return k.rk4_foh(z[:, :NX], w0, w1, h, m, _params_vector(params))
+    return rk4_foh_numpy(z, w0, w1, h, m, params)
+
+
+def rk4_foh_numpy(z: np.ndarray, w0: np.ndarray, w1: np.ndarray, h: float, m: int,
+                  params: VehicleParams) -> np.ndarray:
+    """:func:`rk4_foh` as a numpy loop over the m steps (the fallback, and its reference)."""
+    z = np.array(z[:, :NX], dtype=float)
+
+    def f(zz, ww):
+        return f_values(zz, ww, params)[:, :NX]
+
+    for i in range(m):
+        wa = w0 + (w1 - w0) * (i / m)
+        wm = w0 + (w1 - w0) * ((i + 0.5) / m)
+        wb = w0 + (w1 - w0) * ((i + 1) / m)
+        k1 = f(z, wa)
+        k2 = f(z + 0.5 * h * k1, wm)
+        k3 = f(z + 0.5 * h * k2, wm)
+        k4 = f(z + h * k3, wb)
+        z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return z
+
+
 def contracted_hessian(y: np.ndarray, omega: np.ndarray, params: VehicleParams) -> np.ndarray:
     """H (P, 13, 13) = d^2 (omega' f) / dy^2 at the points y (P, 13) with weights omega (P, 12)."""
     k = compiled.kernels()
@@ -238,4 +269,5 @@ class HermiteSimpson:
 
 
 __all__ = ["NKV", "NY", "NZ", "HermiteSimpson", "contracted_hessian", "contracted_hessian_fd",
-           "f_and_jac", "f_and_jac_jet", "f_values", "hs_defect", "hs_midpoint"]
+           "f_and_jac", "f_and_jac_jet", "f_values", "hs_defect", "hs_midpoint", "rk4_foh",
+           "rk4_foh_numpy"]

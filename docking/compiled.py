@@ -56,6 +56,21 @@ class Kernels:
             fn.restype = None
             fn.argtypes = [ctypes.c_long] + [dp] * nargs
         self._f, self._fj, self._h = lib.rlpf_f, lib.rlpf_fj, lib.rlpf_hess
+        self._rk4 = lib.rlpf_rk4_foh
+        self._rk4.restype = None
+        self._rk4.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_double, dp, dp, dp, dp]
+
+    def rk4_foh(self, z: np.ndarray, w0: np.ndarray, w1: np.ndarray, h: float, m: int,
+                prm: np.ndarray) -> np.ndarray:
+        """The 11 vehicle states (P, 11) after m classical RK4 steps of h (s) from z (P, 11)
+        under inputs interpolated linearly from w0 to w1 (P, 2) over the m steps: every
+        segment of a first-order-hold plan at once (the same operations, in the same order,
+        as the numpy loop of ``docking.collocation.rk4_foh_numpy``: equal to the last bit)."""
+        z = np.array(z, dtype=float, order="C")  # a copy: integrated in place
+        w0 = np.ascontiguousarray(w0, dtype=float)
+        w1 = np.ascontiguousarray(w1, dtype=float)
+        self._rk4(z.shape[0], int(m), float(h), w0, w1, prm, z)
+        return z
 
     @staticmethod
     def params_vector(params: VehicleParams) -> np.ndarray:
@@ -152,7 +167,7 @@ def generate_source() -> str:
         "static inline void eval_h(const double *yk, const double *wk, const double *prm, "
         "double *Hk) {", unpack, unpack_w, f"    memset(Hk, 0, sizeof(double) * {NY * NY});",
         _c_body(list(hess.values()), h_out), mirror, "}", "",
-        _LOOPS.format(NY=NY, NZ=NZ, NZNY=NZ * NY, NYNY=NY * NY)])
+        _LOOPS.format(NY=NY, NZ=NZ, NX=NX, NU=NU, NZNY=NZ * NY, NYNY=NY * NY)])
 
 
 # the P-point entry points around the per-point functions
@@ -166,6 +181,41 @@ void rlpf_fj(long P, const double *y, const double *prm, double *f, double *A) {
 
 void rlpf_hess(long P, const double *y, const double *w, const double *prm, double *H) {{
     for (long k = 0; k < P; ++k) eval_h(y + k * {NY}, w + k * {NZ}, prm, H + k * {NYNY});
+}}
+
+/* m RK4 steps of h per point under inputs linear from w0 to w1; z (P x {NX}) in place */
+static inline void stage(const double *z, const double *dz, double c, const double *w,
+                         const double *prm, double *k) {{
+    double y[{NY}], f[{NZ}];
+    for (int i = 0; i < {NX}; ++i) y[i] = dz ? z[i] + c * dz[i] : z[i];
+    for (int i = 0; i < {NU}; ++i) y[{NX} + i] = w[i];
+    eval_f(y, prm, f);
+    for (int i = 0; i < {NX}; ++i) k[i] = f[i];
+}}
+
+void rlpf_rk4_foh(long P, long m, double h, const double *w0, const double *w1,
+                  const double *prm, double *z) {{
+    const double hh = 0.5 * h, h6 = h / 6.0;
+    for (long p = 0; p < P; ++p) {{
+        double *zp = z + p * {NX};
+        const double *a = w0 + p * {NU}, *b = w1 + p * {NU};
+        for (long s = 0; s < m; ++s) {{
+            double wa[{NU}], wm[{NU}], wb[{NU}], k1[{NX}], k2[{NX}], k3[{NX}], k4[{NX}];
+            const double fa = (double)s / (double)m, fm = ((double)s + 0.5) / (double)m;
+            const double fb = (double)(s + 1) / (double)m;
+            for (int i = 0; i < {NU}; ++i) {{
+                wa[i] = a[i] + (b[i] - a[i]) * fa;
+                wm[i] = a[i] + (b[i] - a[i]) * fm;
+                wb[i] = a[i] + (b[i] - a[i]) * fb;
+            }}
+            stage(zp, 0, 0.0, wa, prm, k1);
+            stage(zp, k1, hh, wm, prm, k2);
+            stage(zp, k2, hh, wm, prm, k3);
+            stage(zp, k3, h, wb, prm, k4);
+            for (int i = 0; i < {NX}; ++i)
+                zp[i] = zp[i] + h6 * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i]);
+        }}
+    }}
 }}
 """
 

@@ -41,7 +41,7 @@ from pydrake.solvers import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from docking.collocation import HermiteSimpson, f_values
+from docking.collocation import HermiteSimpson, f_values, rk4_foh
 from docking.dynamics import (
     DELTA,
     FX,
@@ -105,6 +105,18 @@ PLAN_STATUS = {
     SolverStatus.NUMERICAL: PlanStatus.SOLVER_FAILED,
     SolverStatus.FAILED: PlanStatus.SOLVER_FAILED,
 }
+# the limits a converged plan is checked against between the knots (DockingOcp.check_limits),
+# in the order the first violated one is named, with the excess each tolerates
+LIMIT_CHECKS = (
+    ("|delta| <= delta_max (rad)", 1e-3),
+    ("|v_delta| <= steer rate max (rad/s)", 1e-3),
+    ("u <= docking speed (m/s)", 2e-3),
+    ("u >= 0 (m/s)", 2e-3),
+    ("|v_delta_cmd| <= steer rate max (rad/s)", 1e-6),
+    ("fx <= traction limit (N)", 1e-3),
+    ("fx >= -brake limit (N)", 1e-3),
+    ("|u r| <= lateral accel max (m/s^2)", 1e-3),
+)
 # failed cold plans that are UNREACHABLE when the geometry is near the edge of reachability
 UNREACHABLE_CANDIDATES = (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
                           PlanStatus.SOLVER_FAILED, PlanStatus.LIMIT_VIOLATION,
@@ -287,6 +299,35 @@ class DockingPlan:
     def input_trajectory(self) -> PiecewisePolynomial:
         """First-order hold of (v_delta_cmd rad/s, fx N), as used by the transcription."""
         return PiecewisePolynomial.FirstOrderHold(self.t, self.w.T)
+
+    def knot_rates(self, params: VehicleParams) -> np.ndarray:
+        """d(vehicle state)/dt (N+1, 11) at the knots: the Hermite interpolation's slopes."""
+        return f_values(self.z[:, :NX], self.w, params)[:, :NX]
+
+    def states_at(self, tq: np.ndarray, params: VehicleParams,
+                  zdot: np.ndarray | None = None) -> np.ndarray:
+        """The 11 vehicle states (len(tq), 11) at the times tq (s, clipped to [0, T]) of the
+        cubic Hermite interpolation :meth:`state_trajectory` builds (the same polynomial,
+        evaluated vectorized in numpy: it agrees with Drake's to rounding); ``zdot``: the
+        :meth:`knot_rates` if already computed."""
+        t = self.t
+        zdot = self.knot_rates(params) if zdot is None else zdot
+        tq = np.clip(np.asarray(tq, dtype=float), t[0], t[-1])
+        k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
+        hk = (t[k + 1] - t[k])[:, None]
+        s = (tq - t[k])[:, None] / hk
+        s2, s3 = s * s, s * s * s
+        z = self.z[:, :NX]
+        return ((2.0 * s3 - 3.0 * s2 + 1.0) * z[k] + (s3 - 2.0 * s2 + s) * hk * zdot[k]
+                + (3.0 * s2 - 2.0 * s3) * z[k + 1] + (s3 - s2) * hk * zdot[k + 1])
+
+    def inputs_at(self, tq: np.ndarray) -> np.ndarray:
+        """(v_delta_cmd, fx) (len(tq), 2) at the times tq of the first-order hold."""
+        t = self.t
+        tq = np.clip(np.asarray(tq, dtype=float), t[0], t[-1])
+        k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
+        s = ((tq - t[k]) / (t[k + 1] - t[k]))[:, None]
+        return self.w[k] + s * (self.w[k + 1] - self.w[k])
 
 
 def _rot(psi: float) -> np.ndarray:
@@ -982,31 +1023,32 @@ class DockingOcp:
 
     def check_limits(self, plan: DockingPlan) -> tuple[float, str]:
         """Largest limit violation at and between the knots (physical units) and a message
-        naming the first violated limit, '' when every limit holds within tolerance."""
+        naming the first violated limit, '' when every limit holds within tolerance.
+
+        The state at ``verify_points`` points per segment is the plan's cubic Hermite
+        interpolation (:meth:`DockingPlan.states_at`, one vectorized evaluation; the
+        reference with Drake's PiecewisePolynomial is
+        :func:`docking.verify.check_limits_reference`)."""
         sp, N = self.spec, self.N
-        st_traj = plan.state_trajectory(self.params)
-        in_traj = plan.input_trajectory()
         tt = np.linspace(0.0, plan.T, N * self.settings.verify_points + 1)
-        zz = st_traj.vector_values(tt).T
-        ww = in_traj.vector_values(tt).T
+        zz = plan.states_at(tt, self.params)
+        ww = plan.inputs_at(tt)
         later = tt > plan.T / N * 0.999  # the limits do not bind the measured start
+        zl = zz[later]
         umax = max(sp.docking_speed_max, float(plan.start[U]))
-        checks = [
-            ("|delta| <= delta_max (rad)", np.abs(zz[later, DELTA]) - sp.delta_max, 1e-3),
-            ("|v_delta| <= steer rate max (rad/s)",
-             np.abs(zz[later, VDELTA]) - max(sp.steer_rate_max, abs(plan.start[VDELTA])), 1e-3),
-            ("u <= docking speed (m/s)", zz[later, U] - umax, 2e-3),
-            ("u >= 0 (m/s)", -zz[later, U], 2e-3),
-            ("|v_delta_cmd| <= steer rate max (rad/s)",
-             np.abs(ww[:, VDCMD]) - sp.steer_rate_max, 1e-6),
-            ("fx <= traction limit (N)", ww[:, FX] - sp.traction_force_max, 1e-3),
-            ("fx >= -brake limit (N)", -sp.brake_force_max - ww[:, FX], 1e-3),
-            ("|u r| <= lateral accel max (m/s^2)",
-             np.abs(plan.z[1:, U] * plan.z[1:, R]) - sp.lateral_accel_max, 1e-3),
-        ]
+        excess = (
+            np.max(np.abs(zl[:, DELTA])) - sp.delta_max,
+            np.max(np.abs(zl[:, VDELTA])) - max(sp.steer_rate_max, abs(plan.start[VDELTA])),
+            np.max(zl[:, U]) - umax,
+            np.max(-zl[:, U]),
+            np.max(np.abs(ww[:, VDCMD])) - sp.steer_rate_max,
+            np.max(ww[:, FX]) - sp.traction_force_max,
+            np.max(-sp.brake_force_max - ww[:, FX]),
+            np.max(np.abs(plan.z[1:, U] * plan.z[1:, R])) - sp.lateral_accel_max,
+        )
         worst, msg = 0.0, ""
-        for name, excess, tol in checks:
-            e = float(np.max(excess)) if excess.size else -np.inf
+        for (name, tol), e in zip(LIMIT_CHECKS, excess, strict=True):
+            e = float(e)
             worst = max(worst, e)
             if e > tol and not msg:
                 msg = f"limit violated: {name} by {e:.4g}"
@@ -1018,32 +1060,18 @@ class DockingOcp:
     def estimate_end_error(self, plan: DockingPlan) -> tuple[float, float]:
         """Estimated end error (m, rad) of integrating the plan's inputs from its start.
 
-        Every segment is integrated from its knot with RK4 (all segments at once, vectorized)
-        under the first-order-hold inputs, which gives the local errors e_k = z_sim(t_k+1) -
-        z_k+1; they are propagated to the end with the discrete sensitivities of the
-        collocation, dz_k+1/dz_k = -(dd_k/dz_k+1)^-1 dd_k/dz_k, taken from the analytic defect
-        Jacobians: e_end = sum_k Phi(N, k+1) e_k (first order). A few ms at N = 40."""
+        Every segment is integrated from its knot with RK4 (all segments at once: the
+        compiled kernels' loop, or the numpy one without a compiler) under the first-order-
+        hold inputs, which gives the local errors e_k = z_sim(t_k+1) - z_k+1; they are
+        propagated to the end with the discrete sensitivities of the collocation, dz_k+1/dz_k
+        = -(dd_k/dz_k+1)^-1 dd_k/dz_k, taken from the analytic defect Jacobians: e_end =
+        sum_k Phi(N, k+1) e_k (first order). About 1 ms at N = 40."""
         N, m = len(plan.t) - 1, self.settings.accuracy_substeps
         h = plan.T / N / m
-        p = self.params
-        z = plan.z[:-1, :NX].copy()  # (N, 11)
-        w0, w1 = plan.w[:-1], plan.w[1:]
-
-        def f(zz, ww):  # the compiled kernels (numpy without a compiler)
-            return f_values(zz, ww, p)[:, :NX]
-
-        for i in range(m):
-            wa = w0 + (w1 - w0) * (i / m)
-            wm = w0 + (w1 - w0) * ((i + 0.5) / m)
-            wb = w0 + (w1 - w0) * ((i + 1) / m)
-            k1 = f(z, wa)
-            k2 = f(z + 0.5 * h * k1, wm)
-            k3 = f(z + 0.5 * h * k2, wm)
-            k4 = f(z + h * k3, wb)
-            z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        z = rk4_foh(plan.z[:-1, :NX], plan.w[:-1], plan.w[1:], h, m, self.params)
         e = np.zeros((N, NZ))
         e[:, :NX] = z - plan.z[1:, :NX]  # local errors
-        hs = self.hs if N == self.N else HermiteSimpson(N, p)
+        hs = self.hs if N == self.N else HermiteSimpson(N, self.params)
         ev = hs.evaluate(plan.z, plan.w, plan.T, True)
         phi = -np.linalg.solve(ev["D1"][:, :, :NZ], ev["D0"][:, :, :NZ])  # (N, 12, 12)
         err = np.zeros(NZ)
@@ -1054,16 +1082,15 @@ class DockingOcp:
     def _shifted_guess(self, last: DockingPlan, z0: np.ndarray, end: np.ndarray):
         """The last plan re-sampled from the point nearest to the new start: warm start."""
         N = self.N
-        traj = last.state_trajectory(self.params)
+        zdot = last.knot_rates(self.params)
         tt = np.linspace(0.0, last.T, 8 * N + 1)
-        pts = traj.vector_values(tt)[:2].T
+        pts = last.states_at(tt, self.params, zdot)[:, :2]
         i = int(np.argmin(np.hypot(*(pts - z0[:2]).T)))
         t_off = float(tt[i])
         T_new = max(last.T - t_off, self.settings.t_min)
         tk = t_off + np.linspace(0.0, 1.0, N + 1) * (last.T - t_off)
-        zg = traj.vector_values(tk).T
-        wtraj = last.input_trajectory()
-        wg = wtraj.vector_values(tk).T
+        zg = last.states_at(tk, self.params, zdot)
+        wg = last.inputs_at(tk)
         s_all = np.interp(tk, last.t, last.z[:, S]) - np.interp(t_off, last.t, last.z[:, S])
         zg = np.concatenate([zg, s_all[:, None]], axis=1)
         # move the old end onto the new engagement pose, blending the correction along the plan

@@ -1,5 +1,8 @@
-"""Checking a plan with Drake's Simulator: integrate the returned inputs open loop with the same
-vehicle equations and compare the end with the engagement pose."""
+"""Checking a plan with Drake's tools: integrate the returned inputs open loop with Drake's
+Simulator and the same vehicle equations and compare the end with the engagement pose; the
+reference implementations of the plan checks (:meth:`docking.ocp.DockingOcp.check_limits` and
+:meth:`~docking.ocp.DockingOcp.estimate_end_error` as they were written first: Drake's
+PiecewisePolynomial and a numpy RK4 loop), which the tests hold the fast ones to."""
 
 from __future__ import annotations
 
@@ -10,8 +13,22 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 
-from docking.dynamics import DELTA, NX, PSI, ForkliftPlant, VehicleParams, X, Y
-from docking.ocp import DockingPlan
+from docking.collocation import NZ, HermiteSimpson, rk4_foh_numpy
+from docking.dynamics import (
+    DELTA,
+    FX,
+    NX,
+    PSI,
+    VDCMD,
+    VDELTA,
+    ForkliftPlant,
+    R,
+    U,
+    VehicleParams,
+    X,
+    Y,
+)
+from docking.ocp import LIMIT_CHECKS, DockingOcp, DockingPlan
 from models.frames import wrap_angle
 
 
@@ -60,3 +77,51 @@ def simulate_plan(plan: DockingPlan, params: VehicleParams, *, accuracy: float =
                     lateral_error=float(lat), final_state=zf,
                     max_abs_delta=float(np.max(np.abs(states[:, DELTA]))), times=times,
                     states=states)
+
+
+def check_limits_reference(ocp: DockingOcp, plan: DockingPlan) -> tuple[float, str]:
+    """:meth:`DockingOcp.check_limits` on Drake's PiecewisePolynomial (cubic Hermite states,
+    first-order-hold inputs) and one array per limit."""
+    sp, N = ocp.spec, ocp.N
+    st_traj = plan.state_trajectory(ocp.params)
+    in_traj = plan.input_trajectory()
+    tt = np.linspace(0.0, plan.T, N * ocp.settings.verify_points + 1)
+    zz = st_traj.vector_values(tt).T
+    ww = in_traj.vector_values(tt).T
+    later = tt > plan.T / N * 0.999
+    umax = max(sp.docking_speed_max, float(plan.start[U]))
+    excess = [
+        np.abs(zz[later, DELTA]) - sp.delta_max,
+        np.abs(zz[later, VDELTA]) - max(sp.steer_rate_max, abs(plan.start[VDELTA])),
+        zz[later, U] - umax,
+        -zz[later, U],
+        np.abs(ww[:, VDCMD]) - sp.steer_rate_max,
+        ww[:, FX] - sp.traction_force_max,
+        -sp.brake_force_max - ww[:, FX],
+        np.abs(plan.z[1:, U] * plan.z[1:, R]) - sp.lateral_accel_max,
+    ]
+    worst, msg = 0.0, ""
+    for (name, tol), ex in zip(LIMIT_CHECKS, excess, strict=True):
+        e = float(np.max(ex)) if ex.size else -np.inf
+        worst = max(worst, e)
+        if e > tol and not msg:
+            msg = f"limit violated: {name} by {e:.4g}"
+    end_err = float(np.hypot(plan.z[N, X] - plan.target.x, plan.z[N, Y] - plan.target.y))
+    if end_err > 1e-3 and not msg and not plan.soft_terminal:
+        msg = f"end pose misses the engagement pose by {end_err:.4f} m"
+    return worst, msg
+
+
+def estimate_end_error_reference(ocp: DockingOcp, plan: DockingPlan) -> tuple[float, float]:
+    """:meth:`DockingOcp.estimate_end_error` with the numpy RK4 loop."""
+    N, m = len(plan.t) - 1, ocp.settings.accuracy_substeps
+    h = plan.T / N / m
+    z = rk4_foh_numpy(plan.z[:-1, :NX], plan.w[:-1], plan.w[1:], h, m, ocp.params)
+    e = np.zeros((N, NZ))
+    e[:, :NX] = z - plan.z[1:, :NX]
+    ev = HermiteSimpson(N, ocp.params).evaluate(plan.z, plan.w, plan.T, True)
+    phi = -np.linalg.solve(ev["D1"][:, :, :NZ], ev["D0"][:, :, :NZ])
+    err = np.zeros(NZ)
+    for k in range(N):
+        err = phi[k] @ err + e[k]
+    return float(np.hypot(err[X], err[Y])), float(abs(err[PSI]))
