@@ -1,11 +1,17 @@
 """Meshcat in a real browser: headless Chromium (Debian's ``chromium`` + ``chromium-driver``)
-driven by Selenium opens the live page and finds the forklift and the tuning sliders; the
-saved HTML replay opens and holds the recording. Skipped, with the reason, when Chromium,
-its driver or Selenium is missing (CI installs them)."""
+driven by Selenium opens the live page and finds the forklift and the tuning sliders (labels
+not cut); the tune page looks at truck and pallet, shows the plan's T and J and re-plans
+when a slider is moved in the browser, and saves a config that loads back; during a
+simulated run the page's readout shows the time, phase and target; the saved HTML replay
+holds the recording, its overlay readout follows the animation's time, the target and the
+contact are marked. Skipped, with the reason, when Chromium, its driver or Selenium is
+missing (CI installs them)."""
 
 from __future__ import annotations
 
+import re
 import shutil
+import threading
 import time
 
 import pytest
@@ -48,6 +54,27 @@ def _wait_for(drv, script: str, timeout: float = 20.0):
         time.sleep(0.25)
 
 
+def _open_controls(drv) -> None:
+    """Open Meshcat's control panel (it starts closed)."""
+    _wait_for(drv, "return document.querySelector('.dg.main .close-button')")
+    drv.execute_script("const b = document.querySelector('.dg.main .close-button');"
+                       "if (b.textContent.includes('Open')) b.click();")
+
+
+# the labels of the panel's own rows (the added controls, not Meshcat's scene folders) that
+# do not fit on one line (cut: the row hides the rest)
+CUT_LABELS = """
+return [...document.querySelectorAll('.dg.main > ul > li.cr .property-name')]
+  .filter(e => e.offsetParent !== null && e.textContent.trim())
+  .filter(e => { const r = document.createRange(); r.selectNodeContents(e);
+                 return r.getClientRects().length > 1 ||
+                        r.getBoundingClientRect().width > e.clientWidth + 0.5; })
+  .map(e => e.textContent);
+"""
+PANEL_TEXT = ("return [...document.querySelectorAll('.dg.main .property-name')]"
+              ".map(e => e.textContent).join('\\n')")
+
+
 FORKLIFT = ("return (typeof viewer !== 'undefined') && viewer.scene_tree.find(['forklift']) "
             "? Object.keys(viewer.scene_tree.find(['forklift']).children) : null")
 
@@ -56,7 +83,13 @@ def test_live_page_shows_forklift_and_tuning_sliders(browser):
     from pydrake.geometry import Meshcat
 
     from models.vehicle import load_vehicle
-    from sim.cli.tune import BUTTONS, SLIDERS, VEHICLE_SLIDERS, add_tuning_controls
+    from sim.cli.tune import (
+        BUTTONS,
+        GAIN_SLIDERS,
+        SLIDERS,
+        VEHICLE_SLIDERS,
+        add_tuning_controls,
+    )
     from sim.closed_loop.config import ControllerConfig
     from sim.closed_loop.laser import default_X_VL
     from sim.closed_loop.visualizer import draw_forklift
@@ -71,11 +104,16 @@ def test_live_page_shows_forklift_and_tuning_sliders(browser):
     assert {"body", "forks", "wheels", "mast", "laser"} <= set(parts)
     text = _wait_for(browser, "return document.body.innerText.includes('tire mu') && "
                               "document.body.innerText")
-    for name, *_ in SLIDERS + VEHICLE_SLIDERS:
+    for name, *_ in SLIDERS + GAIN_SLIDERS + VEHICLE_SLIDERS:
         assert name in text
     for b in BUTTONS:
         assert b in text
-    assert meshcat.GetSliderValue("horizon knots") == pytest.approx(30)
+    assert meshcat.GetSliderValue("knots N") == pytest.approx(30)
+    assert meshcat.GetSliderValue("insert k_lat") == pytest.approx(8.0)
+    _open_controls(browser)
+    assert _wait_for(browser, "return document.querySelector('.dg.main .property-name')"
+                              ".offsetParent !== null")
+    assert browser.execute_script(CUT_LABELS) == []
     # a click in the browser reaches Python (what 'tune' polls)
     clicked = browser.execute_script(
         "const e = [...document.querySelectorAll('.property-name')]"
@@ -89,12 +127,128 @@ def test_live_page_shows_forklift_and_tuning_sliders(browser):
     assert meshcat.GetButtonClicks("Re-run") == 1
 
 
+# where a world point (x, y, z) lands in the view: normalized device coordinates of the
+# page's camera (inside the picture: |x|, |y| < 1, z < 1)
+PROJECT = """
+const cam = viewer.camera; cam.updateMatrixWorld(true);
+return arguments[0].map(p => { const v = cam.position.clone().set(p[0], p[1], p[2]);
+                               v.project(cam); return [v.x, v.y, v.z]; });
+"""
+PLAN_T = r"plan: T ([0-9.]+) s, s ([0-9.]+) m"
+
+
+def _click_slider(drv, name: str, fraction: float) -> None:
+    """Click the slider ``name`` at ``fraction`` of its bar (as a user sets it)."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    bar = drv.execute_script(
+        "const e = [...document.querySelectorAll('.dg.main .property-name')]"
+        ".find(x => x.textContent === arguments[0]);"
+        "return e.closest('li').querySelector('.slider');", name)
+    w = bar.size["width"]
+    ActionChains(drv).move_to_element_with_offset(bar, int((fraction - 0.5) * w), 0) \
+        .click().perform()
+
+
+def _click_button(drv, name: str) -> None:
+    drv.execute_script(
+        "const e = [...document.querySelectorAll('.dg.main .property-name')]"
+        ".find(x => x.textContent === arguments[0]); e.closest('li').click();", name)
+
+
+def _poll_until(page, drv, script: str, timeout: float = 60.0):
+    """Run the tune page's rounds until ``script`` returns something truthy."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        assert page.poll()
+        val = drv.execute_script(script)
+        if val:
+            return val
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for: {script}")
+
+
+def test_tune_page_view_plan_feedback_slider_and_save(browser, tmp_path):
+    from pydrake.geometry import Meshcat
+
+    from models.vehicle import load_vehicle
+    from sim.cli.tune import TunePage
+    from sim.closed_loop.config import ControllerConfig, load_config
+    from sim.closed_loop.laser import default_X_VL
+    from sim.closed_loop.scenario import DEFAULT_SCENARIO, from_catalogue
+
+    base = load_vehicle("reference-forklift")
+    sc = from_catalogue(DEFAULT_SCENARIO, 0, base, default_X_VL(base))
+    vehicle = {"tau": base.tau_delta, "B": base.tires.B, "C": base.tires.C, "mu": base.tires.mu}
+    meshcat = Meshcat()
+    out = tmp_path / "tuned.yaml"
+    page = TunePage(meshcat, sc, base, ControllerConfig(), vehicle, out=str(out),
+                    scenario_name=DEFAULT_SCENARIO)
+    assert page.poll()  # the first plan
+    browser.get(meshcat.web_url())
+    _wait_for(browser, FORKLIFT)
+    _open_controls(browser)
+    has_plan = f"const t = ({PANEL_TEXT.removeprefix('return ')}); " \
+               f"return /{PLAN_T}/.test(t) && t"
+    text = _wait_for(browser, has_plan)
+    T0 = float(re.search(PLAN_T, text).group(1))
+    assert T0 == pytest.approx(page.last and float(re.search(PLAN_T, page.plan_lines[0])[1]))
+    assert re.search(r"J [0-9.]+, \w+ \(\d+ ms\)", text)
+    assert browser.execute_script(CUT_LABELS) == []
+    # the first view: truck and target pallet both in the picture
+    X_WP = sc.scene.pallets[sc.target].X_WP
+    ndc = browser.execute_script(PROJECT, [[sc.X_WV0.x, sc.X_WV0.y, 0.5],
+                                           [X_WP.x, X_WP.y, 0.1]])
+    for x, y, z in ndc:
+        assert abs(x) < 0.9 and abs(y) < 0.9 and z < 1.0, ndc
+    fk = browser.execute_script(
+        "const v = viewer.scene_tree.find(['forklift']).object.position; return [v.x, v.y];")
+    assert fk == pytest.approx([sc.X_WV0.x, sc.X_WV0.y], abs=1e-6)
+    assert _wait_for(browser, "return viewer.scene_tree.find(['target']).children.pin && 1")
+    # a slider moved in the browser: a new plan, its T in the page
+    _click_slider(browser, "w_T (1/s)", 0.8)
+    new_T = f"const t = ({PANEL_TEXT.removeprefix('return ')}); const m = t.match(/{PLAN_T}/);" \
+            f" return m && Math.abs(parseFloat(m[1]) - {T0}) > 0.005 && m[1]"
+    T1 = float(_poll_until(page, browser, new_T))
+    w = meshcat.GetSliderValue("w_T (1/s)")
+    assert w > 2.0 and T1 != T0
+    assert page.plan_lines[0].startswith(f"plan: T {T1:.2f} s")
+    # "Save config" in the page: a commented, rounded YAML the typed loader reads back
+    _click_button(browser, "Save config")
+    _poll_until(page, browser, f"return ({PANEL_TEXT.removeprefix('return ')})"
+                               ".includes('saved tuned.yaml')")
+    text = out.read_text()
+    assert "w_time:" in text and "# 1/s" in text and "# 1/m^2" in text
+    assert not re.search(r"\d\.\d*(0000000|9999999)\d", text), text
+    cfg = load_config(out)
+    assert cfg.controller.w_time == pytest.approx(w, abs=1e-9)
+    assert cfg.vehicle_overrides.B == pytest.approx(vehicle["B"])
+
+
+SEEK = "viewer.animator.seek(arguments[0]); viewer.animator.time = arguments[0];"
+OVERLAY = "return document.getElementById('rlpf-readout').textContent"
+LAMP = ("return Object.fromEntries(Object.entries(viewer.scene_tree.find(['forklift', "
+        "'phase']).children).map(([k, c]) => [k, c.object.visible]))")
+PLANS_SHOWN = ("return Object.values(viewer.scene_tree.find(['plan']).children)"
+               ".filter(c => c.object.visible).length")
+
+
+def _shot(drv, name: str) -> None:
+    """A screenshot into $RLPF_SCREENSHOTS (when set: for reviews, not asserted on)."""
+    import os
+
+    d = os.environ.get("RLPF_SCREENSHOTS")
+    if d:
+        drv.save_screenshot(os.path.join(d, name))
+
+
 @pytest.mark.slow
-def test_saved_html_replay_holds_the_recording(browser, tmp_path):
+def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     from pydrake.geometry import Meshcat
 
     from models.vehicle import load_vehicle
     from sim.closed_loop.config import ControllerConfig, RunConfig
+    from sim.closed_loop.controller import PHASES
     from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
     from sim.closed_loop.scenario import random_docking_scenario
 
@@ -103,14 +257,106 @@ def test_saved_html_replay_holds_the_recording(browser, tmp_path):
     sc = random_docking_scenario(5, spec, distance=(2.5, 2.5), lateral=0.1, yaw_deg=3.0,
                                  prior_pos=0.15, prior_yaw_deg=3.0, clutter=False)
     loop = build_closed_loop(sc, ControllerConfig(), RunConfig(seed=5), meshcat=meshcat)
-    res = run_closed_loop(loop, timeout=6.0)  # a few seconds of recording are enough
+    browser.get(meshcat.web_url())
+    _wait_for(browser, FORKLIFT)
+    _open_controls(browser)
+    seen = {}
+
+    def watch() -> None:  # the page's readout while the run goes on (Meshcat and the
+        # simulation stay on this test's thread: Meshcat refuses calls from others)
+        try:
+            seen["live"] = _wait_for(
+                browser, f"const t = ({PANEL_TEXT.removeprefix('return ')}); "
+                         r"return /t +[1-9][0-9.]* s \| phase: [a-z]+/.test(t) && t",
+                timeout=120)
+            _shot(browser, "simulate_live.png")
+        except AssertionError as e:
+            seen["error"] = str(e)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        res = run_closed_loop(loop, timeout=6.0)  # a few seconds of recording are enough
+    finally:
+        watcher.join()
+    assert "live" in seen, seen
+    live = seen["live"]
+    t_live, phase_live = re.search(r"t +([0-9.]+) s \| phase: ([a-z]+)", live).groups()
+    rows = loop.visualizer.timeline  # (t, lines) of the readout, as the replay has them
+    assert [x for x in live.split("\n") if x.startswith("t ")][0] in \
+        [lines[0] for _, lines in rows]  # the page showed the run's state of that moment
+    assert phase_live in {str(p) for p in PHASES}
+    assert "target: pallet 0 (epal-800), green pin" in live and "contact: none" in live
+    assert re.search(r"plan #\d+: T [0-9.]+ s \([0-9.]+ left\), J [0-9.]+", live), live
+    assert re.search(r"error: lat [+-]\d+\.\d mm, head [+-]\d+\.\d\d deg", live), live
+    assert browser.execute_script(CUT_LABELS) == []
+    final = _wait_for(browser, f"const t = ({PANEL_TEXT.removeprefix('return ')}); "
+                               f"return t.includes('phase: {res.controller.phase}') && t")
+    t_end = float(re.search(r"t +([0-9.]+) s \|", final)[1])
+    assert t_end == pytest.approx(res.sim_time, abs=0.06)
+    assert set(_wait_for(browser, "return Object.keys(viewer.scene_tree.find(['target'])"
+                                  ".children)")) >= {"halo", "pin", "pole"}
+    # the replay: the recording, and the readout overlay at the animation's time
     html = loop.visualizer.save_html(tmp_path / "replay.html")
     assert "set_animation" in html.read_text()
     browser.get(html.as_uri())
     parts = _wait_for(browser, FORKLIFT)
-    assert "forks" in parts
+    assert "forks" in parts and "phase" in parts
     duration = _wait_for(browser, "return viewer.animator.duration")
     assert duration == pytest.approx(res.sim_time, abs=0.2)
     n_plans = _wait_for(browser, "return viewer.scene_tree.find(['plan']) && "
                                  "Object.keys(viewer.scene_tree.find(['plan']).children).length")
     assert n_plans >= 2
+    # a moment in the middle of the run: the overlay shows that moment's readout
+    t_mid, lines_mid = rows[len(rows) // 2]
+    phase_mid = re.search(r"phase: ([a-z]+)", lines_mid[0])[1]
+    browser.execute_script("viewer.animator.pause();" + SEEK, t_mid + 0.01)
+    at = _wait_for(browser, "const e = document.getElementById('rlpf-readout'); "
+                            f"return e.dataset.time === '{t_mid:.2f}' && e.textContent")
+    assert at.split("\n") == lines_mid
+    assert "target: pallet 0 (epal-800)" in at
+    assert {k for k, v in browser.execute_script(LAMP).items() if v} == {phase_mid}
+    assert browser.execute_script(PLANS_SHOWN) == 1  # the plan of the moment, not all
+    _shot(browser, "replay_mid.png")
+    browser.execute_script(SEEK, duration)
+    end = _wait_for(browser, f"const t = document.getElementById('rlpf-readout').textContent;"
+                             f" return t.includes('phase: {res.controller.phase}') && t")
+    assert "contact: none" in end
+    assert {k for k, v in browser.execute_script(LAMP).items() if v} == \
+        {str(res.controller.phase)}
+
+
+def test_contact_marked_live_and_from_its_time_in_the_replay(browser, tmp_path):
+    from pydrake.geometry import Meshcat
+
+    from models.vehicle import load_vehicle
+    from sim.closed_loop.laser import default_X_VL
+    from sim.closed_loop.scenario import random_docking_scenario
+    from sim.closed_loop.visualizer import X3, MeshcatVisualizer
+
+    meshcat = Meshcat()
+    spec = load_vehicle("reference-forklift")
+    sc = random_docking_scenario(5, spec, distance=(2.5, 2.5), lateral=0.1, yaw_deg=3.0,
+                                 prior_pos=0.15, prior_yaw_deg=3.0, clutter=False)
+    viz = MeshcatVisualizer(meshcat, sc.scene, spec, default_X_VL(spec), sc.target)
+    viz.start_recording()
+    meshcat.SetTransform("/forklift", X3(sc.X_WV0), time_in_recording=0.0)
+    viz.mark_contact({"time": 1.5, "kind": "collision", "part": "fork_left",
+                      "object": "drum 0", "where": [1.0, 0.5]})
+    viz.finish_recording()
+    browser.get(meshcat.web_url())
+    _open_controls(browser)
+    line = "CONTACT: fork_left / drum 0 @ 1.50 s"
+    assert _wait_for(browser, f"return ({PANEL_TEXT.removeprefix('return ')})"
+                              f".includes('{line}')")
+    html = viz.save_html(tmp_path / "contact.html")
+    browser.get(html.as_uri())
+    _wait_for(browser, "return viewer.animator.duration > 1.4")
+    shown = "return viewer.scene_tree.find(['contact']).object.visible"
+    browser.execute_script("viewer.animator.pause();" + SEEK, 0.5)
+    assert browser.execute_script(shown) is False
+    browser.execute_script(SEEK, 1.5)
+    assert browser.execute_script(shown) is True
+    assert line in _wait_for(browser, OVERLAY)
+    assert set(browser.execute_script(
+        "return Object.keys(viewer.scene_tree.find(['contact']).children)")) >= {"ball", "pole"}

@@ -1,11 +1,23 @@
 """``rlpf-dock tune``: tune the docking controller with Meshcat sliders.
 
-Sliders: the OCP weights w_T (time), w_S (distance) and the steer-effort weight, the re-plan
-rate, the horizon knots, and the vehicle's steer lag and tire B, C, mu. Moving a slider
-re-plans the open-loop OCP from the start and redraws it (``/tune/plan``); the button
-"Re-run" runs the closed loop with the current values and redraws its result, "Save config"
-writes the controller config YAML (``--out``) that ``simulate --config`` reads, "Stop" quits.
-``--runs N`` runs N closed loops with the initial values and exits (no browser needed).
+The page opens looking at the truck and the target pallet from behind and above the truck.
+Sliders (short labels that fit Meshcat's panel; units here):
+
+* the OCP: ``w_T`` (1/s) weight of the manoeuvre time, ``w_S`` (1/m) of the distance,
+  ``w_steer`` (s^2/rad^2) of the steer effort, the re-plan rate (Hz), the knots N;
+* the tracking gains of the approach, ``track k_lat`` (1/m^2) and ``track k_head`` (1/m);
+  the insertion's line-following gains ``insert k_lat`` (1/m^2), ``insert k_head`` (1/m);
+  the steer-angle feedback ``k_steer`` (1/s);
+* the vehicle: steer lag tau (s), tire B (1/rad), C, mu.
+
+Moving a slider re-plans the open-loop OCP from the start and redraws it (``/tune/plan``);
+the plan's T, s, J and solver status (or "no plan (status)" and why) are shown in the page,
+below the buttons, and printed. "Re-run" runs the closed loop with the current values (its
+readout and verdict in the page too), "Save config" writes the config YAML (``--out``, each
+key with its unit as a comment, values rounded) that ``simulate --config`` reads, "Stop"
+quits. ``--runs N`` runs N closed loops with the initial values and exits (no browser).
+Meshcat's own scene tree stays open at the top of the panel: Drake's Meshcat has no way to
+fold it (meshcat.js opens that folder when it builds the panel).
 """
 
 from __future__ import annotations
@@ -15,15 +27,22 @@ import time
 
 from models.errors import RlpfDockError
 
-SLIDERS = (  # name, config key, min, max, step
-    ("w_T (time weight, 1/s)", "w_time", 0.0, 5.0, 0.05),
-    ("w_S (distance weight, 1/m)", "w_dist", 0.0, 5.0, 0.05),
-    ("steer-effort weight (s^2/rad^2)", "w_steer", 0.0, 10.0, 0.1),
-    ("re-plan rate (Hz)", "replan_rate_hz", 1.0, 25.0, 1.0),
-    ("horizon knots", "knots", 10, 60, 1),
+SLIDERS = (  # name (fits the panel: tests/test_meshcat_browser.py), config key, min, max, step
+    ("w_T (1/s)", "w_time", 0.0, 5.0, 0.05),
+    ("w_S (1/m)", "w_dist", 0.0, 5.0, 0.05),
+    ("w_steer", "w_steer", 0.0, 10.0, 0.1),  # s^2/rad^2
+    ("replan (Hz)", "replan_rate_hz", 1.0, 25.0, 1.0),
+    ("knots N", "knots", 10, 60, 1),
+)
+GAIN_SLIDERS = (  # tracking (approach) and insertion gains: name, config key, min, max, step
+    ("track k_lat", "track_k_lat", 0.0, 20.0, 0.1),  # 1/m^2
+    ("track k_head", "track_k_head", 0.0, 20.0, 0.1),  # 1/m
+    ("insert k_lat", "insert_k_lat", 0.5, 30.0, 0.1),  # 1/m^2
+    ("insert k_head", "insert_k_head", 0.5, 30.0, 0.1),  # 1/m
+    ("k_steer (1/s)", "k_steer", 0.0, 30.0, 0.5),
 )
 VEHICLE_SLIDERS = (  # name, override key, min, max, step
-    ("steer lag tau (s)", "tau", 0.02, 0.5, 0.01),
+    ("steer lag (s)", "tau", 0.02, 0.5, 0.01),
     ("tire B (1/rad)", "B", 3.0, 20.0, 0.1),
     ("tire C", "C", 0.8, 2.0, 0.05),
     ("tire mu", "mu", 0.3, 1.2, 0.05),
@@ -47,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_tuning_controls(meshcat, cfg, vehicle: dict) -> None:
     """The sliders and buttons, at the values of ``cfg`` and ``vehicle`` (tau, B, C, mu)."""
-    for name, key, lo, hi, step in SLIDERS:
+    for name, key, lo, hi, step in SLIDERS + GAIN_SLIDERS:
         meshcat.AddSlider(name, lo, hi, step, float(getattr(cfg, key)))
     for name, key, lo, hi, step in VEHICLE_SLIDERS:
         meshcat.AddSlider(name, lo, hi, step, float(vehicle[key]))
@@ -58,7 +77,7 @@ def add_tuning_controls(meshcat, cfg, vehicle: dict) -> None:
 def read_controls(meshcat, cfg):
     """(ControllerConfig, vehicle overrides) from the sliders."""
     kw = {}
-    for name, key, *_ in SLIDERS:
+    for name, key, *_ in SLIDERS + GAIN_SLIDERS:
         v = meshcat.GetSliderValue(name)
         kw[key] = int(round(v)) if key == "knots" else float(v)
     if kw["w_time"] == 0 and kw["w_dist"] == 0:
@@ -71,26 +90,144 @@ def read_controls(meshcat, cfg):
     return cfg.replace(**kw), ov
 
 
-def run(args: argparse.Namespace) -> int:
+def first_view(meshcat, X_WV0, X_WP) -> None:
+    """The camera behind and above the truck (pose X_WV0), looking at the midpoint between
+    the truck and the pallet (X_WP), both in view."""
     import numpy as np
-    from pydrake.geometry import Meshcat, Rgba
 
-    from docking.dynamics import VehicleParams
+    a, b = X_WV0.translation(), X_WP.translation()
+    c = 0.5 * (a + b)
+    back = a - 0.6 * (b - a)
+    meshcat.SetCameraPose(np.array([back[0], back[1], 4.5]), np.array([c[0], c[1], 0.0]))
+
+
+def plan_feedback(res) -> list[str]:
+    """The page's lines about one open-loop plan (a PlanResult)."""
+    if res.ok:
+        p = res.plan
+        return [f"plan: T {p.T:.2f} s, s {p.distance:.2f} m",
+                f"J {p.cost['J']:.3f}, {res.status} ({res.solve_time * 1e3:.0f} ms)"]
+    return [f"no plan ({res.status})", res.reason or "(no reason given)"]
+
+
+class TunePage:
+    """The state of one tune page: the scenario, the controls' last values, the button
+    clicks seen, the plan feedback shown (:class:`sim.closed_loop.visualizer.PageReadout`)."""
+
+    def __init__(self, meshcat, scenario, base, cfg, vehicle: dict, *, seed: int = 0,
+                 out: str = "controller.yaml", force: bool = False, scenario_name: str = ""):
+        from sim.closed_loop.laser import default_X_VL
+        from sim.closed_loop.visualizer import (
+            X3,
+            PageReadout,
+            draw_forklift,
+            draw_scene,
+            target_marker,
+        )
+
+        self.meshcat, self.scenario, self.base, self.cfg = meshcat, scenario, base, cfg
+        self.seed, self.out, self.force, self.name = seed, out, force, scenario_name
+        draw_scene(meshcat, scenario.scene)
+        draw_forklift(meshcat, base, default_X_VL(base))
+        meshcat.SetTransform("/forklift", X3(scenario.X_WV0))
+        if scenario.target is not None:
+            p = scenario.scene.pallets[scenario.target]
+            target_marker(meshcat, p.X_WP, p.model.length, p.model.width)
+        first_view(meshcat, scenario.X_WV0, scenario.prior_X_WP)
+        add_tuning_controls(meshcat, cfg, vehicle)
+        self.feedback = PageReadout(meshcat, "tune")
+        self.clicks = {b: meshcat.GetButtonClicks(b) for b in BUTTONS}
+        self.last = None
+        self.saved = False
+        self.plan_lines: list[str] = []
+        self.run_line = self.save_line = ""
+
+    def _show(self) -> None:
+        self.feedback.show(self.plan_lines + [x for x in (self.run_line, self.save_line) if x])
+
+    def preview(self, c, ov: dict):
+        """Plan the OCP from the start with config c and vehicle overrides ov; draw it and
+        show T, s, J and the status in the page (and the terminal). Returns the PlanResult."""
+        import numpy as np
+        from pydrake.geometry import Rgba
+
+        from docking.dynamics import VehicleParams
+        from sim.closed_loop.config import apply_vehicle_overrides
+        from sim.closed_loop.odometry import estimate_from_odometry
+        from sim.closed_loop.planner import DockingPlanner, PlannedTrajectory
+
+        spec = apply_vehicle_overrides(self.base, ov)
+        params = VehicleParams.from_spec(spec)
+        s = np.zeros(8)
+        s[:3] = self.scenario.X_WV0.to_array()
+        res = DockingPlanner(spec, params, c).plan(estimate_from_odometry(s, params),
+                                                   self.scenario.prior_X_WP)
+        if res.ok:
+            xy = PlannedTrajectory(res.plan, params).path_xy()
+            self.meshcat.SetLine("/tune/plan", np.c_[xy, np.full(len(xy), 0.03)].T, 4.0,
+                                 Rgba(0.6, 0.1, 0.8, 1.0))
+        else:
+            self.meshcat.Delete("/tune/plan")
+        self.plan_lines = plan_feedback(res)
+        print("; ".join(self.plan_lines), flush=True)
+        self._show()
+        return res
+
+    def closed_loop(self, c, ov: dict) -> dict:
+        """Run the closed loop with c and ov in this Meshcat; its verdict in the page."""
+        from sim.cli.simulate import print_summary
+        from sim.closed_loop.config import RunConfig
+        from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
+
+        loop = build_closed_loop(self.scenario, c, RunConfig(
+            seed=self.seed, param_error=0.1, vehicle_overrides=ov), meshcat=self.meshcat)
+        summ = run_closed_loop(loop).summary()
+        print_summary(summ)
+        self.run_line = "run: " + summ["line"]
+        self._show()
+        return summ
+
+    def save(self, c, ov: dict) -> None:
+        from sim.closed_loop.config import save_controller_config
+
+        try:
+            p = save_controller_config(
+                c, self.out, force=self.force or self.saved, vehicle_overrides=ov,
+                comment=f"saved by rlpf-dock tune --scenario {self.name} --seed {self.seed}")
+            self.saved = True
+            msg, self.save_line = f"wrote {p}", f"saved {p.name}"
+        except RlpfDockError as e:
+            msg = self.save_line = f"not saved: {e}"
+        print(msg, flush=True)
+        self._show()
+
+    def poll(self) -> bool:
+        """One round: re-plan if a slider moved, act on the buttons clicked since the last
+        round. False once "Stop" was clicked."""
+        c, ov = read_controls(self.meshcat, self.cfg)
+        key = (c, tuple(sorted(ov.items())))
+        if key != self.last:
+            self.last = key
+            self.preview(c, ov)
+        now = {b: self.meshcat.GetButtonClicks(b) for b in BUTTONS}
+        clicked = {b for b in BUTTONS if now[b] > self.clicks[b]}
+        self.clicks = now
+        if "Stop" in clicked:
+            return False
+        if "Re-run" in clicked:
+            self.closed_loop(c, ov)
+        if "Save config" in clicked:
+            self.save(c, ov)
+        return True
+
+
+def run(args: argparse.Namespace) -> int:
+    from pydrake.geometry import Meshcat
+
     from models.vehicle import load_vehicle
-    from sim.cli.simulate import print_summary
-    from sim.closed_loop.config import (
-        ControllerConfig,
-        RunConfig,
-        apply_vehicle_overrides,
-        load_config,
-        save_controller_config,
-    )
-    from sim.closed_loop.diagram import build_closed_loop, run_closed_loop
+    from sim.closed_loop.config import load_config
     from sim.closed_loop.laser import default_X_VL
-    from sim.closed_loop.odometry import estimate_from_odometry
-    from sim.closed_loop.planner import DockingPlanner, PlannedTrajectory
     from sim.closed_loop.scenario import from_catalogue
-    from sim.closed_loop.visualizer import draw_forklift, draw_scene
 
     full = load_config(args.config, args.config_text)
     cfg = full.controller
@@ -100,65 +237,14 @@ def run(args: argparse.Namespace) -> int:
     scenario = from_catalogue(args.scenario, args.seed, base, default_X_VL(base))
     meshcat = Meshcat()
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    draw_scene(meshcat, scenario.scene)
-    draw_forklift(meshcat, base, default_X_VL(base))
-    # the first view: truck and pallet, from behind and above the truck
-    a, b = scenario.X_WV0.translation(), scenario.prior_X_WP.translation()
-    c = 0.5 * (a + b)
-    back = a - 0.6 * (b - a)
-    meshcat.SetCameraPose(np.array([back[0], back[1], 4.5]), np.array([c[0], c[1], 0.0]))
-    add_tuning_controls(meshcat, cfg, vehicle)
-
-    def preview(c: ControllerConfig, ov: dict) -> None:
-        spec = apply_vehicle_overrides(base, ov)
-        params = VehicleParams.from_spec(spec)
-        s = np.zeros(8)
-        s[:3] = scenario.X_WV0.to_array()
-        res = DockingPlanner(spec, params, c).plan(estimate_from_odometry(s, params),
-                                                   scenario.prior_X_WP)
-        if res.ok:
-            xy = PlannedTrajectory(res.plan, params).path_xy()
-            meshcat.SetLine("/tune/plan", np.c_[xy, np.full(len(xy), 0.03)].T, 4.0,
-                            Rgba(0.6, 0.1, 0.8, 1.0))
-            print(f"plan: T = {res.plan.T:.2f} s, s = {res.plan.distance:.2f} m, "
-                  f"J = {res.plan.cost['J']:.3f} ({res.solve_time * 1e3:.0f} ms)", flush=True)
-        else:
-            meshcat.Delete("/tune/plan")
-            print(f"no plan ({res.status}): {res.reason[:120]}", flush=True)
-
-    def closed_loop(c: ControllerConfig, ov: dict) -> None:
-        loop = build_closed_loop(scenario, c, RunConfig(seed=args.seed, param_error=0.1,
-                                                        vehicle_overrides=ov), meshcat=meshcat)
-        print_summary(run_closed_loop(loop).summary())
-
+    page = TunePage(meshcat, scenario, base, cfg, vehicle, seed=args.seed, out=args.out,
+                    force=args.force, scenario_name=args.scenario)
     if args.runs > 0:
         for _ in range(args.runs):
-            closed_loop(cfg, vehicle)
+            page.closed_loop(cfg, vehicle)
         return 0
-    clicks = {b: meshcat.GetButtonClicks(b) for b in BUTTONS}
-    last = None
-    saved = False
     print("move the sliders; buttons: " + ", ".join(BUTTONS), flush=True)
-    while True:
-        c, ov = read_controls(meshcat, cfg)
-        key = (c, tuple(sorted(ov.items())))
-        if key != last:
-            last = key
-            preview(c, ov)
-        now = {b: meshcat.GetButtonClicks(b) for b in BUTTONS}
-        if now["Stop"] > clicks["Stop"]:
-            break
-        if now["Re-run"] > clicks["Re-run"]:
-            closed_loop(c, ov)
-        if now["Save config"] > clicks["Save config"]:
-            try:
-                p = save_controller_config(c, args.out, force=args.force or saved,
-                                           vehicle_overrides=ov)
-                saved = True
-                print(f"wrote {p}", flush=True)
-            except RlpfDockError as e:
-                print(f"not saved: {e}", flush=True)
-        clicks = now
+    while page.poll():
         time.sleep(0.1)
     meshcat.DeleteAddedControls()
     return 0

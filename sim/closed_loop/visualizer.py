@@ -9,14 +9,30 @@ Scene tree (paths are stable: the browser test looks for them):
   until the next one; ``/perception/detected`` -- the filtered pallet pose (blue, X_WO X_OP with
   O = W at the start) against ``/perception/true`` (red), both as pocket-axis markers;
 * ``/plan/<id>`` -- the rear-wheel path of each plan while it is the current one (green);
-* ``/path`` -- the driven rear-wheel path (black).
+* ``/path`` -- the driven rear-wheel path (black);
+* ``/target`` -- the target pallet's marker (a green halo around it and a pin above it: the
+  other pallets have none); ``/contact`` -- a red ball and pole where a contact ended the run;
+* ``/forklift/phase/<phase>`` -- a lamp above the mast, one colour per controller phase.
+
+The readout (time, phase, plan T and J, errors, target, contact) is text in the page:
+
+* live, as read-only lines in Meshcat's control panel (:class:`PageReadout`: buttons whose
+  names are the text -- Drake's Meshcat has no text element: ``SetObject`` takes shapes and
+  meshes, ``SetProperty`` numbers and booleans; Drake issue 16486 suggests read-only
+  controls for the simulation clock; issue 20884: no text textures from C++);
+* in the replay, as an HTML overlay that :meth:`MeshcatVisualizer.save_html` adds to the
+  page: Meshcat's recording holds transforms and properties only (no objects, no controls:
+  ``StaticHtml`` drops them), so the readout rows are kept with their times and shown for
+  the animation's time.
 
 Transforms and visibilities are recorded (``start_recording``/``finish_recording``) so that
-:meth:`save_html` writes a self-contained replay (``Meshcat.StaticHtml``).
+:meth:`save_html` writes a self-contained replay (``Meshcat.StaticHtml``); the phase lamp,
+the plans, the scans and the contact marker appear at their times in it.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +46,59 @@ from docking.dynamics import DELTA, NX, PSI, X, Y
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
 from rlpf.laserscan import LaserScan
-from sim.closed_loop.controller import ControllerState
+from sim.closed_loop.controller import PHASES, ControllerState, Phase
+from sim.closed_loop.outcome import pallet_errors
 from sim.closed_loop.pose_filter import PalletEstimate
 from sim.world import Scene, Solid
 
 FOREST = Rgba(0.1, 0.6, 0.2, 1.0)
+TARGET_GREEN = Rgba(0.1, 0.85, 0.3, 1.0)
+PHASE_COLORS = {Phase.APPROACH: (0.2, 0.5, 1.0), Phase.INSERT: (0.1, 0.8, 0.2),
+                Phase.STOP: (1.0, 0.6, 0.0), Phase.BACKOFF: (0.9, 0.2, 0.9),
+                Phase.DONE: (0.2, 0.9, 0.9), Phase.REFUSED: (0.9, 0.1, 0.1)}
+READOUT_CHARS = 40  # longest readout line that fits the control panel's row (245 px)
+READOUT_PERIOD = 0.2  # s of simulated time between readout refreshes (and phase changes)
+
+
+def fit(text: str, n: int = READOUT_CHARS) -> str:
+    """``text`` shortened to ``n`` characters (an ellipsis marks the cut)."""
+    return text if len(text) <= n else text[:n - 1] + "\u2026"
+
+
+class PageReadout:
+    """Lines of text in Meshcat's control panel, read-only: buttons whose names are the
+    lines (their clicks are ignored). All lines are deleted and re-added together when one
+    changes, so they keep their order at the end of the panel; a new readout of the same
+    ``key`` on the same Meshcat takes over (and replaces) the lines of the previous one."""
+
+    _shown: dict = {}  # (id(meshcat), key) -> lines on show
+
+    def __init__(self, meshcat: Meshcat, key: str = "readout"):
+        self.meshcat, self._key = meshcat, (id(meshcat), key)
+
+    @property
+    def lines(self) -> list[str]:
+        return list(self._shown.get(self._key, []))
+
+    def show(self, lines: list[str]) -> None:
+        out: list[str] = []
+        for line in lines:  # control names must be unique: pad a repeated line
+            line = fit(line)
+            while line in out:
+                line += " "
+            out.append(line)
+        if out == self.lines:
+            return
+        self.clear()
+        taken = set(self.meshcat.GetButtonNames()) | set(self.meshcat.GetSliderNames())
+        out = [n for n in out if n not in taken]
+        for name in out:
+            self.meshcat.AddButton(name)
+        self._shown[self._key] = out
+
+    def clear(self) -> None:
+        for name in self._shown.pop(self._key, []):
+            self.meshcat.DeleteButton(name, strict=False)
 
 
 def X3(pose: Pose2, z: float = 0.0) -> RigidTransform:
@@ -100,6 +164,30 @@ def axis_marker(meshcat: Meshcat, path: str, rgba: Rgba, length: float = 1.4) ->
     meshcat.SetTransform(f"{path}/origin", RigidTransform([0.0, 0.0, 0.12]))
 
 
+def target_marker(meshcat: Meshcat, X_WP: Pose2, length: float, width: float) -> None:
+    """The target pallet's marker under /target: a translucent green halo around its
+    footprint and a green pin (pole and ball) above its centre."""
+    meshcat.Delete("/target")
+    meshcat.SetObject("/target/halo", Box(length + 0.16, width + 0.16, 0.22),
+                      Rgba(0.1, 0.85, 0.3, 0.3))
+    meshcat.SetObject("/target/pole", Cylinder(0.025, 1.6), TARGET_GREEN)
+    meshcat.SetTransform("/target/pole", RigidTransform([0.0, 0.0, 0.8]))
+    meshcat.SetObject("/target/pin", Sphere(0.14), TARGET_GREEN)
+    meshcat.SetTransform("/target/pin", RigidTransform([0.0, 0.0, 1.7]))
+    meshcat.SetTransform("/target/halo", RigidTransform([0.0, 0.0, 0.11]))
+    meshcat.SetTransform("/target", X3(X_WP @ Pose2(length / 2, 0.0, 0.0)))
+
+
+def phase_lamps(meshcat: Meshcat, spec: VehicleSpec) -> None:
+    """One lamp per phase above the mast (/forklift/phase/<phase>), all hidden."""
+    x = float(np.asarray(spec.body_outline)[:, 0].max())
+    meshcat.SetTransform("/forklift/phase", RigidTransform([x, 0.0, 2.4]))
+    for ph in PHASES:
+        path = f"/forklift/phase/{ph}"
+        meshcat.SetObject(path, Sphere(0.16), Rgba(*PHASE_COLORS[ph], 1.0))
+        meshcat.SetProperty(path, "visible", False)
+
+
 class MeshcatVisualizer(LeafSystem):
     """Input ports ``plant_state`` (11, true), ``scan`` (abstract LaserScan),
     ``pallet_estimate`` (abstract PalletEstimate), ``controller_status`` (abstract
@@ -119,19 +207,29 @@ class MeshcatVisualizer(LeafSystem):
         self.DeclareAbstractInputPort("controller_status", AbstractValue.Make(ControllerState()))
         self.DeclarePeriodicPublishEvent(1.0 / fps, 0.0, self._publish)
         self._recording = False
+        self._keyed: set[str] = set()  # paths with a visibility key in the recording
         self.reset_drawing(scene, target, X_VL)
 
     def reset_drawing(self, scene: Scene, target: int | None, X_VL: Pose2) -> None:
         m = self.meshcat
-        for p in ("/perception", "/plan", "/path", "/forklift"):
+        for p in ("/perception", "/plan", "/path", "/forklift", "/target"):
             m.Delete(p)
         draw_scene(m, scene)
         draw_forklift(m, self.spec, X_VL)
+        phase_lamps(m, self.spec)
         axis_marker(m, "/perception/true", Rgba(0.85, 0.1, 0.1, 1.0))
         axis_marker(m, "/perception/detected", Rgba(0.1, 0.3, 0.95, 1.0))
         X_WP = scene.pallets[target].X_WP if target is not None else \
             scene.X_WL @ Pose2(3.5, 0.0, 0.0)
         m.SetTransform("/perception/true", X3(X_WP))
+        self._X_WP = X_WP if target is not None else None
+        if target is not None:
+            pm = scene.pallets[target].model
+            target_marker(m, X_WP, pm.length, pm.width)
+            self._target_text = (f"target: pallet {target} ({scene.pallets[target].model_name})"
+                                 ", green pin")
+        else:
+            self._target_text = "target: none named"
         m.Delete("/contact")
         # look at the pallet from behind and above the start of the approach
         c = 0.5 * (X_WP.translation() + np.array([X_WP.x - 5.0, X_WP.y]))
@@ -142,14 +240,24 @@ class MeshcatVisualizer(LeafSystem):
         self._shown_scan: str | None = None
         self._plan_id = 0
         self._shown_plan: str | None = None
+        self._phase: Phase | None = None
+        self._contact_text = "contact: none"
+        self._last_lines: list[str] = []
+        self._t_last = 0.0
+        self._readout = PageReadout(m)
+        self._readout_t = -np.inf
+        self.timeline: list[tuple[float, list[str]]] = []  # (t s, readout lines)
 
     # ------------------------------------------------------------------------- recording
     def start_recording(self) -> None:
         self.meshcat.StartRecording(frames_per_second=self.fps,
                                     set_visualizations_while_recording=True)
         self._recording = True
+        self._keyed = set()
 
     def finish_recording(self) -> None:
+        self._readout_t = -np.inf  # the last state of the run, whatever the refresh period
+        self._show_readout(self._t_last, self._last_lines)
         if self._recording:
             self.meshcat.StopRecording()
             self.meshcat.PublishRecording()
@@ -158,15 +266,24 @@ class MeshcatVisualizer(LeafSystem):
             self.meshcat.SetLine("/path", np.array(self._path).T, 2.0, Rgba(0, 0, 0, 1))
 
     def mark_contact(self, contact: dict) -> None:
-        """A red marker where the run ended in a contact (collision or wrong pallet)."""
-        x, y = contact["where"]
-        self.meshcat.SetObject("/contact", Sphere(0.12), Rgba(1.0, 0.0, 0.0, 0.8))
-        self.meshcat.SetTransform("/contact", RigidTransform([x, y, 0.3]))
+        """A red marker (ball and pole) where the run ended in a contact (collision or wrong
+        pallet), in the replay from the contact's time on, and a readout line naming it."""
+        m, (x, y), t = self.meshcat, contact["where"], float(contact["time"])
+        red = Rgba(1.0, 0.0, 0.0, 0.85)
+        m.SetObject("/contact/ball", Sphere(0.12), red)
+        m.SetObject("/contact/pole", Cylinder(0.02, 2.0), red)
+        m.SetTransform("/contact/pole", RigidTransform([0.0, 0.0, 1.0]))
+        m.SetTransform("/contact", RigidTransform([x, y, 0.3]))
+        self._visible("/contact", True, t)
+        self._contact_text = f"CONTACT: {contact['part']} / {contact['object']} @ {t:.2f} s"
+        self._readout_t = -np.inf
+        self._show_readout(t, self._last_lines)
 
     def save_html(self, path: str | Path) -> Path:
-        """Write the self-contained HTML replay of the current scene and recording."""
+        """Write the self-contained HTML replay of the current scene and recording, with the
+        readout as an overlay following the animation's time."""
         path = Path(path)
-        path.write_text(self.meshcat.StaticHtml())
+        path.write_text(replay_html(self.meshcat.StaticHtml(), self.timeline))
         return path
 
     # ------------------------------------------------------------------------- publishing
@@ -174,6 +291,13 @@ class MeshcatVisualizer(LeafSystem):
         return {"time_in_recording": t} if self._recording else {}
 
     def _visible(self, path: str, on: bool, t: float) -> None:
+        """Show or hide ``path`` (recorded at t). A path's first key in the recording is
+        preceded by a hidden key at 0: the animation holds a track's first value before
+        it (a plan, scan, lamp or marker would show from the start)."""
+        if self._recording and path not in self._keyed:
+            self._keyed.add(path)
+            if t > 0.0:
+                self.meshcat.SetProperty(path, "visible", False, time_in_recording=0.0)
         self.meshcat.SetProperty(path, "visible", on, **self._tr(t))
 
     def _publish(self, context) -> None:
@@ -195,6 +319,13 @@ class MeshcatVisualizer(LeafSystem):
             if self._scan_k % self.scan_every == 1 or self.scan_every == 1:
                 self._draw_scan(scan, t)
         st: ControllerState = self.get_input_port(3).Eval(context)
+        if st.phase != self._phase:
+            if self._phase is not None:
+                self._visible(f"/forklift/phase/{self._phase}", False, t)
+            self._visible(f"/forklift/phase/{st.phase}", True, t)
+            self._phase = st.phase
+            self._readout_t = -np.inf
+        self._show_readout(t, self.readout_lines(t, z, st))
         if st.plan_id != self._plan_id and st.traj is not None:
             self._plan_id = st.plan_id
             path = f"/plan/{st.plan_id}"
@@ -204,6 +335,40 @@ class MeshcatVisualizer(LeafSystem):
                 self._visible(self._shown_plan, False, t)
             self._visible(path, True, t)
             self._shown_plan = path
+
+    def readout_lines(self, t: float, z: np.ndarray, st: ControllerState) -> list[str]:
+        """The readout: time and phase, the running plan (T, time left, J, last re-plan's
+        status), the fork centre line's errors to the target's pocket axis (true, lateral
+        mm and heading deg), the target (the contact line is added when shown)."""
+        lines = [f"t {t:.2f} s | phase: {st.phase}"]
+        last = st.results[-1][1] if st.results else None
+        if st.traj is not None:
+            tau = st.tau(t)
+            J = st.traj.plan.cost.get("J", float("nan"))
+            lines.append(f"plan #{st.plan_id}: T {st.traj.T:.2f} s "
+                         f"({max(st.traj.T - tau, 0.0):.1f} left), J {J:.3f}")
+        else:
+            lines.append("plan: none yet")
+        if last is not None:
+            lines.append(f"last re-plan: {last['status']}" + (
+                f", {last['iterations']} it" if last["iterations"] else ""))
+        if self._X_WP is not None:
+            lat, head, _ = pallet_errors(self.spec, self._X_WP, z)
+            lines.append(f"error: lat {lat * 1e3:+.1f} mm, "
+                         f"head {np.degrees(head):+.2f} deg")
+        lines.append(self._target_text)
+        return lines
+
+    def _show_readout(self, t: float, lines: list[str]) -> None:
+        """Refresh the page's readout (and the replay's rows) at READOUT_PERIOD."""
+        self._last_lines, self._t_last = lines, max(self._t_last, t)
+        if t < self._readout_t + READOUT_PERIOD - 1e-9:
+            return
+        self._readout_t = t
+        lines = (lines or [self._target_text]) + [self._contact_text]
+        self._readout.show(lines)
+        if self._recording or not self.timeline:
+            self.timeline.append((t, [fit(x) for x in lines]))
 
     def _draw_scan(self, scan: LaserScan, t: float) -> None:
         pts_L, _ = scan.points()
@@ -219,3 +384,41 @@ class MeshcatVisualizer(LeafSystem):
             self._visible(self._shown_scan, False, t)
         self._visible(path, True, t)
         self._shown_scan = path
+
+
+_OVERLAY = """
+<div id="rlpf-readout" style="position:absolute; left:90px; top:6px; z-index:20;
+ background:rgba(20,20,20,0.75); color:#fff; font:13px/1.4 monospace; padding:6px 10px;
+ white-space:pre; pointer-events:none; border-radius:4px"></div>
+<script>
+(function () {
+  const rows = %s;  // [t s, [lines]] of the readout, in time order
+  const el = document.getElementById("rlpf-readout");
+  function now() {  // the animation's time (0 before one is loaded)
+    try {
+      const a = viewer.animator;
+      return a.actions.length ? a.actions[0].time : (a.time || 0);
+    } catch (e) { return 0; }
+  }
+  function show() {
+    const t = now();
+    let k = 0;
+    while (k + 1 < rows.length && rows[k + 1][0] <= t + 1e-6) k++;
+    const text = rows.length ? rows[k][1].join("\\n") : "";
+    if (el.textContent !== text) el.textContent = text;
+    el.dataset.time = rows.length ? rows[k][0].toFixed(2) : "";
+  }
+  setInterval(show, 100);
+  show();
+})();
+</script>
+"""
+
+
+def replay_html(static_html: str, timeline: list[tuple[float, list[str]]]) -> str:
+    """Meshcat's static page with the readout overlay (rows of ``timeline``) added."""
+    rows = json.dumps([[round(t, 3), lines] for t, lines in
+                       sorted(timeline, key=lambda r: r[0])])
+    overlay = _OVERLAY % rows.replace("</", "<\\/")
+    i = static_html.rfind("</body>")
+    return (static_html[:i] + overlay + static_html[i:]) if i >= 0 else static_html + overlay
