@@ -12,9 +12,12 @@ class ConfigError(RlpfDockError, ValueError):
     """A finder parameter out of its meaningful range."""
 
 
-ACCURACY_SIGMAS = 2.0  # promised accuracy / predicted sd of an accepted pose (max_sd_*); 3
-#   sigma was measured too (as-built, tuning seeds): S300 61 % found and 0 poses beyond
-#   3 cm / 1 deg, the 0.25 deg log profile 89 % and 1: the trade-off is in the closing note
+ACCURACY_SIGMAS = 3.0  # promised accuracy (3 cm / 1 deg, issue #11) / the largest predicted
+#   sd of an accepted pose (max_sd_*): a Gaussian error beyond 3 sigma is 0.3 % of poses. A
+#   pallet that passes every other gate but is less precise is reported as COARSE (a pallet,
+#   not a pose to fork from). As-built S300, tuning seeds 0-299: at 2 sigma 84 % accepted with 5
+#   poses beyond 3 cm / 1 deg (1.06-1.57 deg at sd 0.39-0.47 deg); at 3 sigma 63 % accepted, 0
+#   beyond, and 95 % accepted or coarse either way
 
 
 @dataclass(frozen=True)

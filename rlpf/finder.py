@@ -6,7 +6,10 @@ block model (for a pallet family, with its block sizes: ``rlpf.design``) -> lase
 pockets, uncertainty, approach corridor) -> PCP gate: >= pcp_accept accepted; in
 [pcp_ambiguous, pcp_accept) ambiguous (the camera decides; without a camera the candidate stays
 ambiguous and is not reported as a pallet); below, rejected. A pallet with something in its
-approach corridor is ``blocked``: reported apart, never a detection. When pallets are found
+approach corridor is ``blocked``: reported apart, never a detection. A pallet that passes every
+gate but whose predicted pose sd exceeds the accuracy a forking needs (``max_sd_xy``,
+``max_sd_yaw_deg``) is ``coarse``: reported apart with its covariance (a pallet is there, good
+to approach and look again), never a detection to fork from. When pallets are found
 their points are removed and the search runs again.
 """
 
@@ -58,6 +61,7 @@ class CandidateStatus(StrEnum):
     AMBIGUOUS = "ambiguous"  # the camera must decide; without one, not a pallet
     REJECTED = "rejected"
     BLOCKED = "blocked"  # a pallet, but something stands in its approach corridor
+    COARSE = "coarse"  # a pallet, but its pose is too uncertain to fork from (look again)
 
     def __str__(self) -> str:
         return self.value
@@ -65,6 +69,8 @@ class CandidateStatus(StrEnum):
 
 ACCEPTED, AMBIGUOUS, REJECTED, BLOCKED = (CandidateStatus.ACCEPTED, CandidateStatus.AMBIGUOUS,
                                           CandidateStatus.REJECTED, CandidateStatus.BLOCKED)
+COARSE = CandidateStatus.COARSE
+CONFIRMED = (ACCEPTED, COARSE)  # a pallet is there (laser gates, or the camera)
 
 
 def _cov_json(cov: np.ndarray | None) -> list | None:
@@ -142,6 +148,7 @@ class FindResult:
     beam_counts: dict[str, int]
     debug: dict = field(default_factory=dict, repr=False)
     blocked: list[Detection] = field(default_factory=list)  # pallets with a blocked approach
+    coarse: list[Detection] = field(default_factory=list)  # pallets, pose too uncertain to fork
 
     @property
     def selected(self) -> Detection | None:
@@ -151,6 +158,7 @@ class FindResult:
     def to_dict(self) -> dict:
         return {"detections": [d.to_dict() for d in self.detections],
                 "blocked": [d.to_dict() for d in self.blocked],
+                "coarse": [d.to_dict() for d in self.coarse],
                 "candidates": [c.to_dict() for c in self.candidates],
                 "timing_ms": self.timing_ms, "beams": self.beam_counts}
 
@@ -175,10 +183,12 @@ class ScanContext:
     candidates: list[Candidate] = field(default_factory=list)
     detections: list[Detection] = field(default_factory=list)
     blocked: list[Detection] = field(default_factory=list)
-    claimed: list[Candidate] = field(default_factory=list)  # accepted, ambiguous, blocked
+    coarse: list[Detection] = field(default_factory=list)
+    claimed: list[Candidate] = field(default_factory=list)  # accepted, ambiguous, blocked, coarse
 
     def drop_detection(self, c: Candidate) -> None:
         self.detections[:] = [d for d in self.detections if d.X_LP is not c.X_LP]
+        self.coarse[:] = [d for d in self.coarse if d.X_LP is not c.X_LP]
 
 
 def _detection(c: Candidate) -> Detection:
@@ -311,7 +321,7 @@ class PalletFinder:
         ctx.timing["total"] = time.perf_counter() - t_start
         return FindResult(ctx.detections, ctx.candidates,
                           {k: 1e3 * v for k, v in ctx.timing.items()}, scan.counts(), ctx.debug,
-                          ctx.blocked)
+                          ctx.blocked, ctx.coarse)
 
     def _context(self, scan: LaserScan, image, camera) -> ScanContext:
         """What every candidate of this scan shares (built once per ``find``)."""
@@ -355,10 +365,10 @@ class PalletFinder:
         for c in new:
             # the same pallet as one already accepted: not fitted again (a different
             # hypothesis on its footprint is fitted: it may be a rival, see _demote_rivals)
-            dup = next((k for k in ctx.claimed if k.status == ACCEPTED
+            dup = next((k for k in ctx.claimed if k.status in CONFIRMED
                         and self._same(c.X_LP_init, k.X_LP, c.pallet == k.pallet)), None)
             if dup is not None:
-                c.reason = (f"the accepted {dup.pallet} at ({dup.X_LP.x:.3f}, "
+                c.reason = (f"the {dup.status} {dup.pallet} at ({dup.X_LP.x:.3f}, "
                             f"{dup.X_LP.y:.3f}); not fitted again")
                 continue
             if fitted >= cfg.max_fits:
@@ -394,28 +404,59 @@ class PalletFinder:
                     and not self._same_body(c, k)), None)
         if dup is not None and self._alternatives(c, dup):
             self._both_ambiguous(c, dup, ctx)
-        elif dup is not None and (dup.pcp or 0.0) >= (c.pcp or 0.0):
+        elif dup is not None and self._rank(dup) >= self._rank(c):
             rel = "duplicate of" if self._same(c.X_LP, dup.X_LP, True) else "overlaps"
             c.status, c.reason = REJECTED, (f"{rel} the {dup.status} {dup.pallet} at "
-                                            f"({dup.X_LP.x:.3f}, {dup.X_LP.y:.3f}) with higher "
-                                            "PCP")
+                                            f"({dup.X_LP.x:.3f}, {dup.X_LP.y:.3f}), more precise "
+                                            "or with higher PCP")
             return False
         elif dup is not None:  # this one explains the scan better: it replaces dup
             dup.status, dup.reason = REJECTED, (
-                f"duplicate of the {c.pallet} at ({c.X_LP.x:.3f}, {c.X_LP.y:.3f}) "
-                "with higher PCP")
+                f"duplicate of the {c.pallet} at ({c.X_LP.x:.3f}, {c.X_LP.y:.3f}), "
+                "more precise or with higher PCP")
             ctx.claimed.remove(dup)
             ctx.drop_detection(dup)
         if c.status == AMBIGUOUS:
             self._consensus(c, ctx)
             if c.status == REJECTED:  # the camera said no: it claims nothing
                 return False
-        if c.status == ACCEPTED and self._contradicted(c, ctx):
+        self._accuracy(c)
+        if c.status in CONFIRMED and self._contradicted(c, ctx):
             return False
         ctx.claimed.append(c)
+        self._report(c, ctx)
+        return True
+
+    def _report(self, c: Candidate, ctx: ScanContext) -> None:
+        """A confirmed candidate into the scan's detections (ACCEPTED) or coarse pallets."""
+        self._accuracy(c)
         if c.status == ACCEPTED:
             ctx.detections.append(_detection(c))
-        return True
+        elif c.status == COARSE:
+            ctx.coarse.append(_detection(c))
+
+    def _too_uncertain(self, c: Candidate) -> bool:
+        """Is the predicted pose sd (design and block tolerances marginalized) beyond what
+        forking needs (``max_sd_xy``, ``max_sd_yaw_deg``: 3 cm / 1 deg over ACCURACY_SIGMAS)?"""
+        cfg = self.config
+        sd = np.sqrt(np.diag(c.covariance))
+        return bool(sd[0] > cfg.max_sd_xy or sd[1] > cfg.max_sd_xy
+                    or sd[2] > np.radians(cfg.max_sd_yaw_deg))
+
+    def _rank(self, c: Candidate) -> tuple[bool, float]:
+        """Of two hypotheses of one pallet, the one precise enough to fork wins, then PCP."""
+        return (not self._too_uncertain(c), c.pcp or 0.0)
+
+    def _accuracy(self, c: Candidate) -> None:
+        """A confirmed pallet too uncertain to fork from (``_too_uncertain``) is COARSE: a
+        pallet is there (every other gate passed), its pose is not good enough yet."""
+        cfg = self.config
+        sd = np.sqrt(np.diag(c.covariance))
+        if c.status == ACCEPTED and self._too_uncertain(c):
+            c.status, c.reason = COARSE, (
+                f"pose too uncertain to fork: sd {1e3 * sd[0]:.0f} mm, {1e3 * sd[1]:.0f} mm, "
+                f"{np.degrees(sd[2]):.2f} deg (limits {1e3 * cfg.max_sd_xy:.0f} mm, "
+                f"{cfg.max_sd_yaw_deg:.2f} deg); was: {c.reason}")
 
     def _both_ambiguous(self, c: Candidate, dup: Candidate, ctx: ScanContext) -> None:
         """Two different poses explain the scan about equally well (two pallets side by side
@@ -424,14 +465,13 @@ class PalletFinder:
         why = (f"an overlapping {{}} at ({{:.3f}}, {{:.3f}}) explains the scan as well "
                f"(PCP {100 * c.pcp:.0f}% and {100 * dup.pcp:.0f}%)")
         for k, other in ((c, dup), (dup, c)):
-            if k.status == ACCEPTED:
+            if k.status in CONFIRMED:
                 k.status = AMBIGUOUS
                 k.reason = why.format(other.pallet, other.X_LP.x, other.X_LP.y)
         ctx.drop_detection(dup)
         if dup.camera is None:
             self._consensus(dup, ctx)
-        if dup.status == ACCEPTED:
-            ctx.detections.append(_detection(dup))
+        self._report(dup, ctx)
 
     # ----------------------------------------------------------------------------------------
     def _match(self, grid: PixelGrid, lines: list[FaceLine], ctx: ScanContext
@@ -476,7 +516,7 @@ class PalletFinder:
         candidate straddling two pallets) is not safe: it becomes ambiguous."""
         cfg = self.config
         for c in ctx.candidates:
-            if c.status != ACCEPTED:
+            if c.status not in CONFIRMED:
                 continue
             rival = next((k for k in ctx.candidates if k is not c and k.fit is not None
                           and (k.pcp or 0.0) >= cfg.pcp_accept - cfg.alternative_pcp_margin
@@ -489,8 +529,7 @@ class PalletFinder:
                         f"with PCP {100 * (rival.pcp or 0):.0f}% overlaps it")
             ctx.drop_detection(c)
             self._consensus(c, ctx)
-            if c.status == ACCEPTED:
-                ctx.detections.append(_detection(c))
+            self._report(c, ctx)
 
     def _body_pose(self, pallet: str, X_LP: Pose2) -> Pose2:
         """Pose X_LB of the pallet's body frame B (its centre, as in the data file)."""
@@ -526,7 +565,7 @@ class PalletFinder:
         (the earlier keeps its points claimed; keeping the first one accepted docked a candidate
         straddling two pallets side by side whenever it was judged first). A candidate that
         overlaps two or more accepted pallets (which agree with each other) is rejected alone."""
-        clash = [k for k in ctx.claimed if k.status == ACCEPTED and k.X_LP is not c.X_LP
+        clash = [k for k in ctx.claimed if k.status in CONFIRMED and k.X_LP is not c.X_LP
                  and not self._same_body_pose(c, k.pallet, k.X_LP)
                  and convex_polygons_intersect(footprint(self._model(k.pallet), k.X_LP),
                                                footprint(self._model(c.pallet), c.X_LP))]
@@ -558,8 +597,8 @@ class PalletFinder:
 
     def _evaluate(self, c: Candidate, ctx: ScanContext) -> None:
         """Pre-check, fit (pose and, for a family, design) and gates of one candidate. A
-        family candidate that passes is fitted again from the yaws ``cfg.yaw_restarts_deg``
-        away (``_fit``), and judged again if that fits the scan better."""
+        candidate that passes is fitted again from the yaws ``cfg.yaw_restarts_deg`` and shifts
+        away (``_restart``), and judged again if that fits the scan better."""
         design = first = self._precheck(c, ctx)
         if design is None:
             return
@@ -572,13 +611,14 @@ class PalletFinder:
             fit, design = self._fit(c, design, ctx, [(0.0, 0.0)])[0][1:]
         ctx.timing["fit"] += time.perf_counter() - t
         self._judge_fit(c, fit, design, ctx)
-        if c.status != REJECTED and not settled and self.spaces[c.pallet].family is not None:
+        if c.status != REJECTED and not settled:
             self._restart(c, (fit, design), first, ctx)
 
     def _restart(self, c: Candidate, incumbent: tuple[FitResult, Design], first: Design,
                  ctx: ScanContext) -> None:
-        """A family candidate that passed, fitted again from yaws ``yaw_restarts_deg`` and
-        shifts along its face ``shift_restarts`` away: the best fit is judged again. A
+        """A candidate that passed, fitted again from yaws ``yaw_restarts_deg`` and shifts
+        along its face ``shift_restarts`` away (a drawing's pose alone: a face seen by few
+        beams has local optima a degree and a few cm off): the best fit is judged again. A
         different pose (> duplicate_distance / 2 away) that explains the scan nearly as well
         (``rival_cost_margin``) is a row-shifted rival: the face's position trades against
         its blocks' widths, and the candidate is ambiguous. The restarts start from the
@@ -617,7 +657,8 @@ class PalletFinder:
         c.fit, c.X_LP, c.covariance, c.design, c.segments = (fit, fit.X_LP, cov, design, segs)
         t = time.perf_counter()
         pr = percentage_of_coupled_points(segs, fit.X_LP, ctx.angles, ctx.tree,
-                                          self.coupling_distance, self.sensor.range_max)
+                                          self.coupling_distance, self.sensor.range_max,
+                                          footprint=self.sensor.beam_divergence)
         m = space.model(design)
         free = ~ctx.mixed
         band = (cfg.laser_height - cfg.laser_height_tolerance,
@@ -698,7 +739,8 @@ class PalletFinder:
              incumbent: tuple[FitResult, Design] | None = None
              ) -> list[tuple[float, FitResult, Design]]:
         """Direct-search fit of the pose; for a family, the design estimated with it
-        (``_fit_design``) from each start (shift along the face m, yaw deg) away from the
+        (``_fit_design``); a drawing's pose is fitted from the starts only as restarts. From
+        each start (shift along the face m, yaw deg) away from the
         incumbent's pose, or from the pose-only fit of the template pose (a face seen by few
         beams gives a yaw a degree or two off, from which the alternation of pose fit and design
         search does not come back). Returns (beam-range cost over one fixed sector, fit,
@@ -706,7 +748,7 @@ class PalletFinder:
         space = self.spaces[c.pallet]
         scale = max(3 * self.sensor.noise.range_sigma, 0.015)
         start = incumbent[0] if incumbent else self._fit_pose(c, design, ctx)
-        if space.family is None:
+        if space.family is None and incumbent is None:
             return [(0.0, start, design)]
         idx = sector(space.segments(space.template_model_design()), start.X_LP, ctx.angles,
                      ~np.isnan(ctx.ranges), margin=np.radians(5.0))
@@ -718,10 +760,21 @@ class PalletFinder:
         out = [(cost(*incumbent), *incumbent)] if incumbent else []
         for dy, dyaw in starts:
             X0 = start.X_LP @ Pose2(0.0, dy, np.radians(dyaw))
-            f, d = self._fit_design(space, design, X0, ctx.ranges, ctx.angles)
+            if space.family is None:  # a drawing: the pose alone, from the shifted start
+                f, d = self._refit_pose(space, design, X0, ctx), design
+            else:
+                f, d = self._fit_design(space, design, X0, ctx.ranges, ctx.angles)
             out.append((cost(f, d), f, d))
         out.sort(key=lambda t: t[0])  # stable: the incumbent wins ties
         return out
+
+    def _refit_pose(self, space: DesignSpace, design: Design, X0: Pose2,
+                    ctx: ScanContext) -> FitResult:
+        """The pose alone from X0, at the final scale (a restart of a drawing's fit)."""
+        sigma = self.sensor.noise.range_sigma
+        return refine(space.segments(design), ctx.ranges, ctx.angles, X0, sigma,
+                      coarse_scales=(), final_scale=max(3 * sigma, 0.015),
+                      max_evals=self.config.fit_max_evals, search=self.config.fit_direct_search)
 
     def _fit_design(self, space: DesignSpace, design: Design, X0: Pose2, ranges,
                     angles) -> tuple[FitResult, Design]:
@@ -766,12 +819,8 @@ class PalletFinder:
                               f"{np.degrees(turned):.1f} deg)")
         if fit.n_inliers < 4:
             return REJECTED, "fit has fewer than 4 inlier beams"
-        if not np.all(np.isfinite(sd)) or sd[0] > cfg.max_sd_xy or sd[1] > cfg.max_sd_xy or (
-                sd[2] > np.radians(cfg.max_sd_yaw_deg)):
-            return REJECTED, (
-                f"pose too uncertain: sd {1e3 * sd[0]:.0f} mm, {1e3 * sd[1]:.0f} mm, "
-                f"{np.degrees(sd[2]):.2f} deg (limits {1e3 * cfg.max_sd_xy:.0f} mm, "
-                f"{cfg.max_sd_yaw_deg} deg)")
+        if not np.all(np.isfinite(sd)):  # too uncertain but finite: COARSE (_accuracy)
+            return REJECTED, "the fit's covariance is not finite (the pose is not determined)"
         if pr.n_conflicts > max_conflicts:
             return REJECTED, (f"{pr.n_conflicts} scan points inside the pallet where its "
                               f"pockets must be free (PCP {100 * pr.pcp:.0f}%)")
@@ -810,8 +859,10 @@ class PalletFinder:
                 if ctx.prepared is None:  # the image's checks and projected points, once
                     ctx.prepared = camera_consensus.prepare_image(ctx.image, ctx.camera,
                                                                   ctx.points, cfg)
+                # the front-face template of the geometry estimated for this candidate
+                model = self.spaces[c.pallet].model(c.design or ())
                 res = camera_consensus.consensus(
-                    ctx.prepared, ctx.prepared.camera, self._model(c.pallet), c.X_LP,
+                    ctx.prepared, ctx.prepared.camera, model, c.X_LP,
                     self.config.laser_height, ctx.points, cfg)
             except Exception as e:  # noqa: BLE001 -- safety: any failure rejects
                 res = camera_consensus.ConsensusResult(

@@ -9,9 +9,10 @@ range noise allowance ``d_noise`` (a few sigma of the scanner) combined with the
 ``r * dtheta``, since the real point nearest to a simulated one at a block edge can be the
 neighbouring beam's (the edge return itself is often a mixed pixel).
 
-Only *stable* simulated points count: beams whose footprint core (+-a quarter of the beam
-spacing) falls on one block face. A beam grazing a block corner, or peeking through an opening
-past an edge, predicts a point that a pose error of a millimetre or a mixed pixel makes or
+Only *stable* simulated points count: beams whose footprint (the scanner's ``beam_divergence``,
+at least +-a quarter of the beam spacing) falls on one block face. A beam whose footprint
+straddles a block edge, or peeks through an opening past an edge, may return a mixed pixel (a
+range between the two surfaces) and predicts a point that a pose error of a millimetre makes or
 breaks; it carries no evidence either way.
 """
 
@@ -35,34 +36,40 @@ class PcpResult:
     simulated_points: np.ndarray  # (n, 2) in L
     coupled: np.ndarray  # (n,) bool
     n_conflicts: int = 0  # real points where the model says free space (see free_space_conflicts)
-    n_depth: int = 0  # coupled simulated points behind the entry face (x_P > depth_offset)
+    n_depth: int = 0  # coupled simulated points behind the entry face (x_P > depth_offset),
+    #   stable or not (a real point where a block side or inner face is predicted)
 
 
 def percentage_of_coupled_points(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
                                  tree: cKDTree, noise_distance: float,
                                  range_max: float = np.inf, depth_offset: float = 0.02,
-                                 stable_only: bool = True) -> PcpResult:
+                                 stable_only: bool = True, footprint: float = 0.0) -> PcpResult:
     """PCP of the pallet at X_LP against the real points indexed by ``tree``; ``angles`` are
-    the scan's beam angles (rad, evenly spaced) and ``noise_distance`` the range allowance (m)."""
+    the scan's beam angles (rad, evenly spaced), ``noise_distance`` the range allowance (m) and
+    ``footprint`` the beam's full width (rad, the scanner's beam divergence)."""
     dtheta = float(np.median(np.diff(angles))) if len(angles) > 1 else 0.0
     angles = angles[sector(segments_P, X_LP, angles, np.ones(len(angles), dtype=bool))]
     rh, hit = predicted_ranges(segments_P, X_LP, angles)
     ok = np.isfinite(rh) & (rh <= range_max)
-    if stable_only and ok.any() and dtheta > 0:
-        _, hl = predicted_ranges(segments_P, X_LP, angles[ok] - 0.25 * dtheta)
-        _, hr = predicted_ranges(segments_P, X_LP, angles[ok] + 0.25 * dtheta)
-        stable = (hl == hit[ok]) & (hr == hit[ok])
-        ok[np.flatnonzero(ok)[~stable]] = False
     a = angles[ok]
     p = np.stack([rh[ok] * np.cos(a), rh[ok] * np.sin(a)], axis=1)
     if len(p) == 0 or tree.n == 0:
-        return PcpResult(0.0, len(p), 0, p, np.zeros(len(p), dtype=bool))
+        return PcpResult(0.0, 0, 0, p[:0], np.zeros(0, dtype=bool))
     limit = np.hypot(noise_distance, rh[ok] * dtheta)
     d, _ = tree.query(p, k=1, distance_upper_bound=float(limit.max()) + 1e-9)
     coupled = d <= limit
-    behind = (X_LP.inverse() @ p)[:, 0] > depth_offset
-    return PcpResult(float(coupled.mean()), len(p), int(coupled.sum()), p, coupled, 0,
-                     int((coupled & behind).sum()))
+    # a coupled point behind the entry face is depth evidence, stable or not
+    n_depth = int((coupled & ((X_LP.inverse() @ p)[:, 0] > depth_offset)).sum())
+    stable = np.ones(len(p), dtype=bool)
+    if stable_only and dtheta > 0:
+        half = max(0.25 * dtheta, 0.5 * footprint)
+        _, hl = predicted_ranges(segments_P, X_LP, a - half)
+        _, hr = predicted_ranges(segments_P, X_LP, a + half)
+        stable = (hl == hit[ok]) & (hr == hit[ok])
+    p, coupled = p[stable], coupled[stable]
+    if len(p) == 0:
+        return PcpResult(0.0, 0, 0, p, coupled, 0, n_depth)
+    return PcpResult(float(coupled.mean()), len(p), int(coupled.sum()), p, coupled, 0, n_depth)
 
 
 def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarray,

@@ -29,3 +29,19 @@ def visibility(scene: Scene, i: int, spec) -> float:
     _, ia = alone.scan(spec, noise=False)
     _, ids = scene.scan(spec, noise=False)
     return float((ids == i).sum() / max((ia == 0).sum(), 1))
+
+
+def block_height_fraction(scene: Scene, i: int, spec) -> float:
+    """Fraction of the beams that hit pallet i (noise-free, the scene's tilted scan plane)
+    that hit it at block height: between the lowest block bottom and the highest block top.
+    A plane that passes above the blocks (on the cross or deck boards) or in the bottom boards
+    shows a plank, not a pallet, to any 2D finder. 0 if no beam hits the pallet."""
+    r, ids = scene.scan(spec, noise=False)
+    hit = (ids == i) & np.isfinite(r)
+    if not hit.any():
+        return 0.0
+    phi = spec.angle_min + spec.angle_increment * np.arange(len(r))
+    z = scene.laser_height + r[hit] * (-np.sin(scene.laser_pitch) * np.cos(phi[hit])
+                                       + np.sin(scene.laser_roll) * np.sin(phi[hit]))
+    zb = np.array([b["z"] for b in scene.pallets[i].model.raw["blocks"]])
+    return float(((z >= zb[:, 0].min()) & (z <= zb[:, 1].max())).mean())

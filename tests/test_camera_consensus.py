@@ -208,20 +208,25 @@ def test_ambiguous_disturber_cluster_is_rejected(disturber_case):
 
 
 def test_finder_accepts_through_the_camera_and_reports_a_detection(renderer):
-    """End to end: a head-on pallet is ambiguous for the laser (no depth evidence); with the
-    image it becomes a detection whose reason says the camera confirmed it."""
+    """End to end: a pallet the laser cannot confirm alone (here: no amount of depth evidence
+    suffices) is ambiguous; with the image it is confirmed, and the reason says the camera
+    confirmed it."""
     sc = build_scenario("single-pallet", 3)
     spec = load_scanner("s300")
     r, _ = sc.scan(spec, np.random.default_rng(0))
     scan = LaserScan.from_spec(spec, r)
-    finder = PalletFinder(["epal-800"], spec)
+    finder = PalletFinder(["epal-800"], spec, FinderConfig(min_depth_points=10_000))
     laser = finder.find(scan)
-    amb = [c for c in laser.candidates if c.status == AMBIGUOUS]
+    assert [c for c in laser.candidates if c.status == AMBIGUOUS]
+    assert not laser.detections and not laser.coarse
     res = finder.find(scan, image=renderer.render(sc), camera=CAM)
-    if not amb:
-        pytest.skip("the laser accepts this pallet on its own")
-    assert len(res.detections) == 1
-    assert "camera confirms" in res.detections[0].reason
+    # confirmed: a detection, or (S300 at 3 m: yaw sd ~0.8 deg) a coarse pallet, not to fork
+    confirmed = res.detections + res.coarse
+    assert len(confirmed) == 1
+    assert "camera confirms" in confirmed[0].reason
+    if res.coarse:
+        sd_yaw = np.degrees(np.sqrt(confirmed[0].covariance[2, 2]))
+        assert confirmed[0].status == "coarse" and sd_yaw > finder.config.max_sd_yaw_deg
     judged = [c for c in res.candidates if c.camera is not None]
     assert judged and judged[0].camera["verdict"] == ACCEPTED
 
@@ -336,10 +341,11 @@ def test_candidate_straddling_two_pallets_of_the_bench_is_not_confirmed(renderer
     assert len(sc.pallets) == 2
     names = ["epal-800", "epal-1200", "gma-48x40-40"]
     left = sc.X_LP(1)
-    # the laser's earlier accuracy gate (sd 0.75 deg) lets the straddler reach the
-    # camera; the default (0.5 deg) rejects it before (its yaw sd is 0.53 deg)
+    # with the earlier accuracy gate (sd 0.75 deg) and with the default (1/3 deg: too uncertain
+    # is a coarse pallet, no longer rejected before the camera) the straddler reaches the
+    # camera; the real pallet is confirmed (accepted, or coarse with the default)
     for cfg, by_camera in ((FinderConfig(max_sd_yaw_deg=0.75, max_sd_xy=0.02), True),
-                           (FinderConfig(), False)):
+                           (FinderConfig(), True)):
         res = PalletFinder(names, "s300", cfg).find(scan, image=img, camera=CAM)
         _no_false_positive(sc, res)
         straddle = [c for c in res.candidates if c.X_LP is not None
@@ -348,7 +354,7 @@ def test_candidate_straddling_two_pallets_of_the_bench_is_not_confirmed(renderer
         if by_camera:
             assert "the boards over fork opening" in straddle[0].camera["reason"]
         assert any(np.hypot(d.X_LP.x - left.x, d.X_LP.y - left.y) < 0.05
-                   for d in res.detections)
+                   for d in res.detections + res.coarse)
 
 
 def test_prepared_image_gives_the_same_verdict(pallet_case):

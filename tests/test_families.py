@@ -185,17 +185,22 @@ def test_a_pallet_of_another_design_is_found_and_its_geometry_estimated():
         sc = Scene("t", [PalletInstance("block-1200x800-800", X, built)],
                    [box("wall", 5.5, 0, 0, 0.2, 12, 2)])
         scan = _scan(sc, spec, k)
+        e_res = epal.find(scan)  # found = a detection, or a coarse pallet (too uncertain to
+        # fork from: at 3.5 m on the nanoScan3's 0.5 deg beams)
         epal_found += any(np.hypot(q.X_LP.x - X.x, q.X_LP.y - X.y) < 0.05
-                          for q in epal.find(scan).detections)
+                          for q in e_res.detections + e_res.coarse)
         res = fam.find(scan)
-        hit = [q for q in res.detections if np.hypot(q.X_LP.x - X.x, q.X_LP.y - X.y) < 0.05]
+        hit = [q for q in res.detections + res.coarse
+               if np.hypot(q.X_LP.x - X.x, q.X_LP.y - X.y) < 0.05]
         if hit:
             found += 1
             c = next(c for c in res.candidates if c.X_LP is hit[0].X_LP)
             est = dict(c.design)
             errs.append([abs(est[k2] - design[k2]) for k2 in ("column_width_outer",
                                                               "row_depth_outer")])
-            assert abs(float(hit[0].X_LP.yaw - X.yaw)) < np.radians(1.0)
+            limit = np.radians(1.0) if hit[0].status == "accepted" else 3 * np.sqrt(
+                hit[0].covariance[2, 2])
+            assert abs(float(hit[0].X_LP.yaw - X.yaw)) < limit
     assert found >= 5 and epal_found <= 1
     assert np.median(np.array(errs), axis=0).max() < 0.015  # block sizes to 15 mm
 

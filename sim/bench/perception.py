@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -34,7 +35,7 @@ from rlpf.geometry import (
 from rlpf.laserscan import LaserScan
 from sim.as_built import as_built_pallet
 from sim.bench.common import pct, table, write_json
-from sim.ground_truth import face_poses, visibility
+from sim.ground_truth import block_height_fraction, face_poses, visibility
 from sim.scenarios import random_scenario
 from sim.world import PalletInstance, Scene, box
 
@@ -373,25 +374,16 @@ def _on_pallet_shaped_cluster(sc: Scene, det) -> bool:
     return False
 
 
-def as_built_detection(sensor: str, n: int, seed0: int, label: str) -> dict:
-    """The as-built class (``sim.as_built``): pallets drawn from the families, a tilted scan
-    plane, clutter, disturbers, people, blocked faces; the finder looks for the families (its
-    designs are never the world's pallet). Counts per scene: the pallet found (within 10 cm of
-    its entry face), found as blocked, missed (unoccluded and within 4 m, or not), phantoms
-    (accepted with no true face within 30 cm), accepted with a pose error beyond 3 cm / 1 deg."""
-    spec = load_scanner(sensor)
-    finder = PalletFinder(list(AS_BUILT_FINDER), spec)
-    c, miss = Counter(), Counter()
-    errs, times = [], []
-    for k in range(n):
-        sc = random_scenario(seed0 + k, classes=["as-built"], lighting=["normal"])
-        r, _ = sc.scan(spec, np.random.default_rng([seed0 + k, 11]))
-        t = time.perf_counter()
-        res = finder.find(LaserScan.from_spec(spec, r))
-        times.append(1e3 * (time.perf_counter() - t))
-        faces = face_poses(sc, 0)
-        X = sc.X_LP(0)
-        blocked_truth = "blocked" in sc.tags
+@dataclass
+class _Tally:
+    """Counts of one finder setting over the as-built scenes (see ``as_built_detection``)."""
+
+    c: Counter = field(default_factory=Counter)
+    miss: Counter = field(default_factory=Counter)
+    errs: list = field(default_factory=list)  # (mm, deg) of the accepted true pallets
+
+    def score(self, sc: Scene, res, spec, eligible: bool) -> None:
+        c, faces, X = self.c, face_poses(sc, 0), sc.X_LP(0)
         for det in res.detections:
             d, a = _nearest_face(det, faces)
             if d >= 0.3:
@@ -400,45 +392,112 @@ def as_built_detection(sensor: str, n: int, seed0: int, label: str) -> dict:
                     c["  of which on 9-box clusters at block positions (2D-identical)"] += 1
             elif d > 0.03 or a > np.radians(1.0):
                 c["accepted with pose error > 3 cm / 1 deg"] += 1
-        hit = [dt for dt in res.detections + res.blocked
+        for det in res.coarse:  # reported apart: a pallet, not a pose to fork from
+            c["coarse (pallet reported, pose too uncertain to fork)"] += 1
+            if _nearest_face(det, faces)[0] >= 0.3:
+                c["  of which phantoms (no pallet within 30 cm)"] += 1
+        hit = [dt for dt in res.detections + res.blocked + res.coarse
                if np.hypot(dt.X_LP.x - X.x, dt.X_LP.y - X.y) < 0.10]
-        eligible = (np.hypot(X.x, X.y) <= 4.0 and visibility(sc, 0, spec) >= 0.8)
-        if blocked_truth:
+        if "blocked" in sc.tags:
             c["blocked scenes"] += 1
             if any(dt.status != "blocked" for dt in hit):
                 c["blocked pallet reported dockable"] += 1
             elif hit:
                 c["blocked pallet reported blocked"] += 1
-            continue
+            return
         c["free pallets, unoccluded within 4 m"] += eligible
         if hit and hit[0].status == "accepted":
             c["found (free, eligible)"] += eligible
             d, a = _nearest_face(hit[0], faces)
-            errs.append((1e3 * d, np.degrees(a)))
+            self.errs.append((1e3 * d, np.degrees(a)))
+        elif hit and hit[0].status == "coarse":
+            c["found coarse only (free, eligible)"] += eligible
         elif eligible:
             near = [q for q in res.candidates if q.X_LP is not None and np.hypot(
                 q.X_LP.x - X.x, q.X_LP.y - X.y) < 0.15]
-            miss[near[0].status + ": " + near[0].reason.split("(")[0].split(":")[0][:50]
-                 if near else "no candidate"] += 1
-    e = np.array(errs).reshape(-1, 2)
-    rate = c["found (free, eligible)"] / max(c["free pallets, unoccluded within 4 m"], 1)
-    rows = [[k, v] for k, v in c.items()]
-    rows.append(["detection rate (goal >= 99 %)", f"{100 * rate:.1f} %"])
-    if len(e):
-        rows += [["position error median / p95 / max mm",
-                  f"{np.median(e[:, 0]):.1f} / {pct(e[:, 0], 95):.1f} / {e[:, 0].max():.1f}"],
-                 ["yaw error median / p95 / max deg",
-                  f"{np.median(e[:, 1]):.2f} / {pct(e[:, 1], 95):.2f} / {e[:, 1].max():.2f}"]]
-    rows.append(["time per scan median / p99 ms", f"{np.median(times):.1f} / "
-                                                  f"{pct(times, 99):.1f}"])
-    ok = (rate >= 0.99 and c["phantoms (accepted, no pallet within 30 cm)"] == 0
-          and c["accepted with pose error > 3 cm / 1 deg"] == 0
-          and c["blocked pallet reported dockable"] == 0)
-    table(f"As-built pallets ({label}, seeds {seed0}..{seed0 + n - 1}), {spec.name}, finder "
-          f"looks for {', '.join(AS_BUILT_FINDER)}", ["", "value"], rows,
-          f"goals: >= 99 % found, 0 phantoms, 0 poses beyond 3 cm / 1 deg, 0 blocked reported "
-          f"dockable: {'PASS' if ok else 'FAIL'}")
-    table("Misses of eligible free pallets", ["cause", "count"],
-          [[k, v] for k, v in miss.most_common()] or [["(none)", 0]])
-    return {"counts": dict(c), "misses": dict(miss), "rate": rate, "pass": bool(ok),
-            "errors_mm_deg": e.tolist(), "time_ms_median": float(np.median(times))}
+            self.miss[near[0].status + ": " + near[0].reason.split("(")[0].split(":")[0][:50]
+                      if near else "no candidate"] += 1
+
+    def report(self, title: str, times: list[float]) -> dict:
+        c, e = self.c, np.array(self.errs).reshape(-1, 2)
+        n_el = max(c["free pallets, unoccluded within 4 m"], 1)
+        rate = c["found (free, eligible)"] / n_el
+        rate_any = (c["found (free, eligible)"] + c["found coarse only (free, eligible)"]) / n_el
+        rows = [[k, v] for k, v in c.items()]
+        rows.append(["detection rate, accepted (goal >= 99 %)", f"{100 * rate:.1f} %"])
+        rows.append(["detection rate, accepted or coarse", f"{100 * rate_any:.1f} %"])
+        if len(e):
+            rows += [["position error median / p95 / max mm",
+                      f"{np.median(e[:, 0]):.1f} / {pct(e[:, 0], 95):.1f} / {e[:, 0].max():.1f}"],
+                     ["yaw error median / p95 / max deg",
+                      f"{np.median(e[:, 1]):.2f} / {pct(e[:, 1], 95):.2f} / {e[:, 1].max():.2f}"]]
+        rows.append(["time per scan median / p99 ms",
+                     f"{np.median(times):.1f} / {pct(times, 99):.1f}"])
+        ok = (rate >= 0.99 and c["phantoms (accepted, no pallet within 30 cm)"] == 0
+              and c["  of which phantoms (no pallet within 30 cm)"] == 0
+              and c["accepted with pose error > 3 cm / 1 deg"] == 0
+              and c["blocked pallet reported dockable"] == 0)
+        table(title, ["", "value"], rows,
+              "goals: >= 99 % found, 0 phantoms, 0 poses beyond 3 cm / 1 deg, 0 blocked "
+              f"reported dockable: {'PASS' if ok else 'FAIL'}")
+        table("Misses of eligible free pallets", ["cause", "count"],
+              [[k, v] for k, v in self.miss.most_common()] or [["(none)", 0]])
+        return {"counts": dict(c), "misses": dict(self.miss), "rate": rate,
+                "rate_with_coarse": rate_any, "pass": bool(ok), "errors_mm_deg": e.tolist(),
+                "time_ms_median": float(np.median(times))}
+
+
+def _eligible(sc: Scene, spec, tally: Counter) -> bool:
+    """An unoccluded pallet within 4 m whose blocks the scan plane cuts (a plane above the
+    blocks or in the bottom boards shows a plank: counted apart, not eligible)."""
+    X = sc.X_LP(0)
+    in_view = np.hypot(X.x, X.y) <= 4.0 and visibility(sc, 0, spec) >= 0.8
+    on_blocks = block_height_fraction(sc, 0, spec) >= 0.5
+    if in_view and not on_blocks and "blocked" not in sc.tags:
+        tally["scan plane above or below the blocks at the pallet (not counted)"] += 1
+    return in_view and on_blocks
+
+
+def as_built_detection(sensor: str, n: int, seed0: int, label: str,
+                       camera: bool = True) -> dict:
+    """The as-built class (``sim.as_built``): pallets drawn from the families, a tilted scan
+    plane, clutter, disturbers, people, blocked faces; the finder looks for the families (its
+    designs are never the world's pallet). Counts per scene: the pallet found (within 10 cm of
+    its entry face), found coarse (a pallet, too uncertain to fork), found as blocked, missed
+    (unoccluded, within 4 m, the scan plane on its blocks), phantoms (accepted with no true face
+    within 30 cm), accepted with a pose error beyond 3 cm / 1 deg. With ``camera``, the scenes
+    where the laser leaves a candidate ambiguous are judged again with the camera's image (the
+    paper's Algorithm 1: the consensus decides), and both settings are reported."""
+    spec = load_scanner(sensor)
+    finder = PalletFinder(list(AS_BUILT_FINDER), spec)
+    renderer = cam = None
+    if camera:
+        from models.camera import load_camera
+        from sim.camera import CameraRenderer
+        cam = load_camera("default-640x480")
+        renderer = CameraRenderer(cam, shadows=False)
+    laser, look = _Tally(), _Tally()
+    times, n_images = [], 0
+    for k in range(n):
+        sc = random_scenario(seed0 + k, classes=["as-built"], lighting=["normal"])
+        scan = LaserScan.from_spec(spec, sc.scan(spec, np.random.default_rng([seed0 + k, 11]))[0])
+        t = time.perf_counter()
+        res = finder.find(scan)
+        times.append(1e3 * (time.perf_counter() - t))
+        eligible = _eligible(sc, spec, laser.c)
+        laser.score(sc, res, spec, eligible)
+        if renderer is not None:
+            if any(q.status == AMBIGUOUS for q in res.candidates):
+                res = finder.find(scan, renderer.render(sc), cam)
+                n_images += 1
+            _eligible(sc, spec, look.c)
+            look.score(sc, res, spec, eligible)
+    title = (f"As-built pallets ({label}, seeds {seed0}..{seed0 + n - 1}), {spec.name}, finder "
+             f"looks for {', '.join(AS_BUILT_FINDER)}")
+    out = laser.report(title + ", laser alone", times)
+    if renderer is not None:
+        out["with_camera"] = look.report(
+            title + f", laser and camera (images of the {n_images} scenes with an ambiguous "
+            "candidate)", times)
+        out["with_camera"]["images"] = n_images
+    return out

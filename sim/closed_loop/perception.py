@@ -21,7 +21,8 @@ from rlpf.laserscan import LaserScan
 
 @dataclass
 class PerceptionOutput:
-    """Detections of one scan: (X_OP as (3,), covariance (3, 3) in O, pcp) per pallet."""
+    """Detections of one scan, accepted and coarse (rlpf.finder): (X_OP as (3,), covariance
+    (3, 3) in O, pcp) per pallet."""
 
     stamp: float = -np.inf  # s, the scan's time
     detections: list = field(default_factory=list)
@@ -82,13 +83,15 @@ class PerceptionSystem(LeafSystem):
             res = self.finder.find(scan)
         X_OV = Pose2.from_array(scan.meta["X_OV"])
         dets = []
-        for d in res.detections:
+        found = res.detections + res.coarse  # coarse: a pallet with its (larger) covariance;
+        # the filter weighs it, the controller enters only once the estimate is precise enough
+        for d in found:
             X_OP, cov = to_odometry_frame(X_OV, self.X_VL, d.X_LP, d.covariance)
             r = d.distance
             cov = cov + np.diag([(self.range_sd[0] * r) ** 2] * 2 + [(self.range_sd[1] * r) ** 2])
             dets.append((X_OP.to_array(), cov, float(d.pcp)))
         ms = 1e3 * (time.perf_counter() - t0)
         self.times_ms.append(ms)
-        out = PerceptionOutput(scan.stamp, dets, [d.X_LP for d in res.detections],
+        out = PerceptionOutput(scan.stamp, dets, [d.X_LP for d in found],
                                len(res.candidates), ms, image is not None)
         state.get_mutable_abstract_state(int(self._state)).set_value(out)
