@@ -260,6 +260,10 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     browser.get(meshcat.web_url())
     _wait_for(browser, FORKLIFT)
     _open_controls(browser)
+    X_WP = sc.scene.pallets[sc.target].X_WP  # the first view holds truck and target pallet
+    for x, y, z in browser.execute_script(PROJECT, [[sc.X_WV0.x, sc.X_WV0.y, 0.5],
+                                                    [X_WP.x, X_WP.y, 0.1]]):
+        assert abs(x) < 0.9 and abs(y) < 0.9 and z < 1.0
     seen = {}
 
     def watch() -> None:  # the page's readout while the run goes on (Meshcat and the
@@ -342,11 +346,11 @@ def test_contact_marked_live_and_from_its_time_in_the_replay(browser, tmp_path):
     viz.start_recording()
     meshcat.SetTransform("/forklift", X3(sc.X_WV0), time_in_recording=0.0)
     viz.mark_contact({"time": 1.5, "kind": "collision", "part": "fork_left",
-                      "object": "drum 0", "where": [1.0, 0.5]})
+                      "object": "drum:0", "where": [1.0, 0.5]})
     viz.finish_recording()
     browser.get(meshcat.web_url())
     _open_controls(browser)
-    line = "CONTACT: fork_left / drum 0 @ 1.50 s"
+    line = "CONTACT at 1.50 s: fork_left"
     assert _wait_for(browser, f"return ({PANEL_TEXT.removeprefix('return ')})"
                               f".includes('{line}')")
     html = viz.save_html(tmp_path / "contact.html")
@@ -357,6 +361,14 @@ def test_contact_marked_live_and_from_its_time_in_the_replay(browser, tmp_path):
     assert browser.execute_script(shown) is False
     browser.execute_script(SEEK, 1.5)
     assert browser.execute_script(shown) is True
-    assert line in _wait_for(browser, OVERLAY)
+    overlay = _wait_for(browser, OVERLAY)
+    assert line in overlay and "into drum:0" in overlay
     assert set(browser.execute_script(
         "return Object.keys(viewer.scene_tree.find(['contact']).children)")) >= {"ball", "pole"}
+    # a fork in another pallet is named so
+    viz.reset_drawing(sc.scene, sc.target, default_X_VL(spec))
+    viz.mark_contact({"time": 2.0, "kind": "wrong_pallet", "part": "fork_right",
+                      "object": "pallet:1:block_left", "where": [1.0, -0.5]})
+    assert viz._readout.lines[-2:] == ["WRONG PALLET at 2.00 s: fork_right",
+                                       "  into pallet:1:block_left"]
+    assert _wait_for(browser, "return true") and meshcat.HasPath("/contact/ball")

@@ -91,14 +91,18 @@ def read_controls(meshcat, cfg):
 
 
 def first_view(meshcat, X_WV0, X_WP) -> None:
-    """The camera behind and above the truck (pose X_WV0), looking at the midpoint between
-    the truck and the pallet (X_WP), both in view."""
+    """The camera behind the truck (pose X_WV0), to its left and well above it, looking at
+    the midpoint between the truck and the pallet (X_WP): both in view, the truck hiding
+    neither the pallet nor the planned path."""
     import numpy as np
 
     a, b = X_WV0.translation(), X_WP.translation()
+    d = max(float(np.linalg.norm(b - a)), 1.0)
+    ahead = (b - a) / d
+    left = np.array([-ahead[1], ahead[0]])
     c = 0.5 * (a + b)
-    back = a - 0.6 * (b - a)
-    meshcat.SetCameraPose(np.array([back[0], back[1], 4.5]), np.array([c[0], c[1], 0.0]))
+    eye = a - 0.55 * d * ahead + 0.3 * d * left
+    meshcat.SetCameraPose(np.array([eye[0], eye[1], 0.9 * d]), np.array([c[0], c[1], 0.0]))
 
 
 def plan_feedback(res) -> list[str]:

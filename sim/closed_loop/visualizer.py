@@ -241,7 +241,7 @@ class MeshcatVisualizer(LeafSystem):
         self._plan_id = 0
         self._shown_plan: str | None = None
         self._phase: Phase | None = None
-        self._contact_text = "contact: none"
+        self._contact_lines = ["contact: none"]
         self._last_lines: list[str] = []
         self._t_last = 0.0
         self._readout = PageReadout(m)
@@ -275,7 +275,9 @@ class MeshcatVisualizer(LeafSystem):
         m.SetTransform("/contact/pole", RigidTransform([0.0, 0.0, 1.0]))
         m.SetTransform("/contact", RigidTransform([x, y, 0.3]))
         self._visible("/contact", True, t)
-        self._contact_text = f"CONTACT: {contact['part']} / {contact['object']} @ {t:.2f} s"
+        what = "WRONG PALLET" if contact.get("kind") == "wrong_pallet" else "CONTACT"
+        self._contact_lines = [f"{what} at {t:.2f} s: {contact['part']}",
+                               f"  into {contact['object']}"]
         self._readout_t = -np.inf
         self._show_readout(t, self._last_lines)
 
@@ -339,7 +341,7 @@ class MeshcatVisualizer(LeafSystem):
     def readout_lines(self, t: float, z: np.ndarray, st: ControllerState) -> list[str]:
         """The readout: time and phase, the running plan (T, time left, J, last re-plan's
         status), the fork centre line's errors to the target's pocket axis (true, lateral
-        mm and heading deg), the target (the contact line is added when shown)."""
+        mm and heading deg), the target (the contact lines are added when shown)."""
         lines = [f"t {t:.2f} s | phase: {st.phase}"]
         last = st.results[-1][1] if st.results else None
         if st.traj is not None:
@@ -365,7 +367,7 @@ class MeshcatVisualizer(LeafSystem):
         if t < self._readout_t + READOUT_PERIOD - 1e-9:
             return
         self._readout_t = t
-        lines = (lines or [self._target_text]) + [self._contact_text]
+        lines = (lines or [self._target_text]) + self._contact_lines
         self._readout.show(lines)
         if self._recording or not self.timeline:
             self.timeline.append((t, [fit(x) for x in lines]))
