@@ -152,6 +152,8 @@ class SolveOptions:
     fallback: bool | None = None
     alternate: bool | None = None  # a failed cold plan tried with the other interface solver
     #   (None: settings.cold_alternate when ``fallback``, else no: a budgeted call stays in it)
+    warm_fallback: bool | None = None  # a failed warm interior-point re-plan solved by IPOPT
+    #   warm within what is left of the budgets (None: settings.warm_fallback)
 
 
 @dataclass(frozen=True)
@@ -244,6 +246,10 @@ class OcpSettings:
     # a failed cold plan of one solver of the NLP interface is tried with the other (in the
     # deterministic mode, before the NLP fallback; SolveOptions.alternate)
     cold_alternate: bool = True
+    # a warm re-plan the interior point fails (not at its time limit) is solved by IPOPT with
+    # exact Hessians from the same shifted guess, within what is left of the iteration and
+    # time budgets; the plan says so (fallback_status: the interior point's outcome)
+    warm_fallback: bool = True
     terminal_weight_pos: float = 1e4  # 1/m^2
     terminal_weight_yaw: float = 1e4  # 1/rad^2
     terminal_tol_pos: float = 0.01  # m
@@ -281,6 +287,11 @@ class DockingPlan:
     soft_terminal: bool = False  # the engagement pose was a penalty (end_miss within the
     #   settings' terminal_tol_*), not an equality
     solver_status: SolverStatus | None = None  # the interface solver's last outcome
+    fallback_status: PlanStatus | None = None  # a warm re-plan of the interior point that
+    #   failed with this status and was solved by IPOPT warm instead (``warm_fallback``)
+    fallback_solver_status: SolverStatus | None = None  # the interior point's own outcome
+    #   (CONVERGED when its plan failed a check)
+    fallback_cpu_time: float = 0.0  # s, CPU of that failed solve (part of cpu_time)
 
     @property
     def success(self) -> bool:
@@ -382,6 +393,7 @@ class DockingOcp:
         self._resume: DockingPlan | None = None
         self.nlp = DockingNlp(self)  # the problem interface its solvers see
         self._solvers: dict = {}  # solvers of self.nlp by method, built on first use
+        self._mult_plan: dict = {}  # method -> the plan its solver's multipliers belong to
         self._notes: list[str] = []  # the last interface solve's attempts (for a fallback)
         self._fine: DockingOcp | None = None  # the twin on refine_factor x N segments
         self._twin = False  # this is another program's twin (no cold solve on a finer one)
@@ -646,6 +658,8 @@ class DockingOcp:
         plan = None
         if opts.method in INTERFACE_METHODS:
             plan = self._refined(self._solve_interface(opts, req, x0, kinematic), req, opts)
+            if not plan.success and req.warm and opts.warm_fallback:
+                plan = self._warm_fallback(plan, opts, req, x0)
             if not plan.success and kinematic is not None and opts.time_limit is None:
                 plan = self._finer_cold(plan, req, opts)
                 if not plan.success and opts.alternate:
@@ -672,6 +686,31 @@ class DockingOcp:
         keep.reason += (f" (after {first.solver}: {first.status.value})" if alt.success
                         else f"; then {other}: {alt.status.value}: {alt.reason}")
         return keep
+
+    def _warm_fallback(self, plan: DockingPlan, opts: SolveOptions, req: _Request,
+                       x0: np.ndarray) -> DockingPlan:
+        """A warm re-plan of the interior point that failed (not stopped by its time limit,
+        which resumes) solved by IPOPT warm from the same guess: one more attempt with the
+        iteration budget of an attempt and what is left of ``opts.time_limit``. The plan
+        carries the interior point's outcome (``fallback_status``, ``fallback_solver_
+        status``) and both solves' iterations and times."""
+        left_t = None if opts.time_limit is None else opts.time_limit - plan.cpu_time
+        if (opts.method != "ipm" or plan.status is PlanStatus.TIME_LIMIT
+                or (left_t is not None and left_t <= 0.0)):
+            return plan
+        ipopt = self.interface_solver("ipopt_exact")
+        if self._mult_plan.get("ipopt_exact") is not self._last:
+            ipopt.warm = None  # its multipliers belong to an older plan: from the guess only
+        alt = self._solve_interface(replace(opts, method="ipopt_exact", time_limit=left_t),
+                                    req, x0, None)
+        alt.fallback_status, alt.fallback_solver_status = plan.status, plan.solver_status
+        alt.fallback_cpu_time = plan.cpu_time
+        alt.solve_time += plan.solve_time
+        alt.cpu_time += plan.cpu_time
+        alt.python_time += plan.python_time
+        alt.iterations = (alt.iterations or 0) + (plan.iterations or 0)
+        alt.reason = f"{alt.reason} (after ipm: {plan.status.value}: {plan.reason})"
+        return alt
 
     def _refined(self, plan: DockingPlan, req: _Request, opts: SolveOptions,
                  levels: int | None = None) -> DockingPlan:
@@ -772,14 +811,16 @@ class DockingOcp:
         fallback = o.fallback if o.fallback is not None else self.nlp_fallback
         alternate = o.alternate if o.alternate is not None else (st.cold_alternate
                                                                   and bool(fallback))
-        return SolveOptions(method, int(max_iter), time_limit, bool(fallback), bool(alternate))
+        warm_fb = o.warm_fallback if o.warm_fallback is not None else st.warm_fallback
+        return SolveOptions(method, int(max_iter), time_limit, bool(fallback), bool(alternate),
+                            bool(warm_fb))
 
     def _failed_plan(self, status: PlanStatus, reason: str, pal: Pose2, z0: np.ndarray,
                      target: Pose2) -> DockingPlan:
         return DockingPlan(status=status, reason=reason, t=np.zeros(0), z=np.zeros((0, NZ)),
                            w=np.zeros((0, NU)), T=float("nan"), cost={}, pallet=pal, start=z0,
                            target=target, solver=self.settings.solver, solve_time=0.0,
-                           python_time=0.0, settings=asdict(self.settings))
+                           python_time=0.0, settings=self._settings_dict())
 
     def _set_bounds(self, z0: np.ndarray, end: np.ndarray, soft: bool) -> np.ndarray:
         """Bounds of the program for this request (path limits, the measured start on knot 0,
@@ -812,10 +853,9 @@ class DockingOcp:
         zg = zg.copy()
         zg[0, :NX], zg[0, S] = req.z0, 0.0
         x = np.zeros(self.prog.num_vars())
-        self.prog.SetDecisionVariableValueInVector(self.Zv, zg / self.sz, x)
-        self.prog.SetDecisionVariableValueInVector(self.Wv, wg / self.sw, x)
-        self.prog.SetDecisionVariableValueInVector(
-            self.Tv, np.array([float(np.clip(Tg, st.t_min, st.t_max)) / self.sT]), x)
+        x[self._zidx] = zg / self.sz
+        x[self._widx] = wg / self.sw
+        x[self._tidx] = float(np.clip(Tg, st.t_min, st.t_max)) / self.sT
         return x
 
     def _kinematic_vector(self, req: _Request, frac: float) -> np.ndarray:
@@ -826,10 +866,17 @@ class DockingOcp:
             req.z0, Pose2(e[0], e[1], e[2]), st.entry_speed, sp, self.params, self.N,
             speed_cap=frac * sp.docking_speed_max, speed_floor=min(st.u_min, st.entry_speed)))
 
+    def _settings_dict(self) -> dict:
+        """asdict(settings) for a plan (a fresh dict; computed once per settings object)."""
+        st = self.settings
+        if getattr(self, "_settings_cache", (None,))[0] is not st:
+            self._settings_cache = (st, asdict(st))
+        return dict(self._settings_cache[1])
+
     def _make_plan(self, xv: np.ndarray, req: _Request, status: PlanStatus, reason: str,
                    method: str, python_time: float, info: int | None = None) -> DockingPlan:
         """The plan of a solution vector, with its cost parts; then :meth:`_check_plan`."""
-        N, sp, wts, st = self.N, self.spec, self.weights, self.settings
+        N, sp, wts = self.N, self.spec, self.weights
         zs = xv[self._zidx] * self.sz
         ws = xv[self._widx] * self.sw
         T = float(xv[self._tidx] * self.sT)
@@ -845,7 +892,7 @@ class DockingOcp:
                            w=ws, T=T, cost=cost, pallet=req.pallet, start=req.z0,
                            target=req.target, solver=method, solve_time=0.0,
                            python_time=python_time, solver_info=info, warm=req.warm,
-                           settings=asdict(st))
+                           settings=self._settings_dict())
         plan.end_miss = (float(np.hypot(miss[0], miss[1])), float(abs(miss[2])))
         plan.soft_terminal = req.soft
         if plan.success:
@@ -955,6 +1002,7 @@ class DockingOcp:
         plan.solver_status = out.status
         if plan.success:
             self._last, self._resume = plan, None
+            self._mult_plan[opts.method] = plan
         elif req.warm:
             self._resume = plan if out.time_limited else None
         self._notes = notes
@@ -1082,15 +1130,18 @@ class DockingOcp:
     def _shifted_guess(self, last: DockingPlan, z0: np.ndarray, end: np.ndarray):
         """The last plan re-sampled from the point nearest to the new start: warm start."""
         N = self.N
-        zdot = last.knot_rates(self.params)
+        # (Drake's PiecewisePolynomial, as the warm starts were always computed: the numpy
+        # evaluation of DockingPlan.states_at is ~1 ms faster but differs in the last bits,
+        # which changes the interior point's iterates on hard re-plans)
+        traj = last.state_trajectory(self.params)
         tt = np.linspace(0.0, last.T, 8 * N + 1)
-        pts = last.states_at(tt, self.params, zdot)[:, :2]
+        pts = traj.vector_values(tt)[:2].T
         i = int(np.argmin(np.hypot(*(pts - z0[:2]).T)))
         t_off = float(tt[i])
         T_new = max(last.T - t_off, self.settings.t_min)
         tk = t_off + np.linspace(0.0, 1.0, N + 1) * (last.T - t_off)
-        zg = last.states_at(tk, self.params, zdot)
-        wg = last.inputs_at(tk)
+        zg = traj.vector_values(tk).T
+        wg = last.input_trajectory().vector_values(tk).T
         s_all = np.interp(tk, last.t, last.z[:, S]) - np.interp(t_off, last.t, last.z[:, S])
         zg = np.concatenate([zg, s_all[:, None]], axis=1)
         # move the old end onto the new engagement pose, blending the correction along the plan

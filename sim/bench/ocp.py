@@ -94,16 +94,20 @@ def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
     prng = np.random.default_rng(seed)
     t_bench = time.perf_counter()
 
+    fallbacks: dict[str, dict[str, int]] = {k: {} for k in KINDS[1:]}
+
     def keep(kind: str, s: str, plan: DockingPlan) -> None:
-        r = rec[(kind, s)]
-        if not plan.success:
-            r["fail"] += 1
-            return
-        r["cpu"].append(plan.cpu_time)
-        r["wall"].append(plan.solve_time)
-        r["it"].append(float(plan.iterations or 0))
-        r["ev"].append(plan.python_time)
-        r["lin"].append(plan.linalg_time)
+        """A plan in its row; a warm plan of the interior point also in the default row (the
+        interior point, then IPOPT warm when it fails), and as a failure of the interior
+        point's row when it fell back (the typed outcome counted)."""
+        if s == "ipm" and kind != "cold":
+            _keep_plan(rec[(kind, "default")], plan)
+            if plan.fallback_status is not None:
+                rec[(kind, s)]["fail"] += 1
+                st = f"{plan.fallback_status.value}/{plan.fallback_solver_status}"
+                fallbacks[kind][st] = fallbacks[kind].get(st, 0) + 1
+                return
+        _keep_plan(rec[(kind, s)], plan)
 
     for i in range(n_problems):
         st, pal = _random_problem(prng, tip)
@@ -139,7 +143,19 @@ def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
             z1, pal1 = _moved(ref, ocps["ipm"], moves)
     print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s)", flush=True)
     return {"records": {f"{k}/{s}": v for (k, s), v in rec.items()},
-            "equal_optimum": equal, "cold_failures": fails, "cold_statuses": statuses}
+            "equal_optimum": equal, "cold_failures": fails, "cold_statuses": statuses,
+            "warm_fallbacks": fallbacks}
+
+
+def _keep_plan(r: dict, plan: DockingPlan) -> None:
+    if not plan.success:
+        r["fail"] += 1
+        return
+    r["cpu"].append(plan.cpu_time)
+    r["wall"].append(plan.solve_time)
+    r["it"].append(float(plan.iterations or 0))
+    r["ev"].append(plan.python_time)
+    r["lin"].append(plan.linalg_time)
 
 
 def _keep_default(r: dict, plans: dict) -> None:
@@ -175,7 +191,7 @@ def _speed_rows(n: int, res: dict) -> list[list]:
     rows = []
     for kind in KINDS:
         med = {}
-        for s in (*SOLVERS, "default") if kind == "cold" else SOLVERS:
+        for s in (*SOLVERS, "default"):
             r = res["records"][f"{kind}/{s}"]
             cpu, wall = np.array(r["cpu"]) * 1e3, np.array(r["wall"]) * 1e3
             med[s] = (_pct(cpu, 50), _pct(wall, 50))
@@ -284,7 +300,9 @@ def _speed(spec, report: dict, quick: bool, seed: int) -> None:
           "  kinematic guesses at 100/50/30 % speed in turn, an inaccurate plan refined on 2N,\n"
           "  then 4N; still inaccurate: cold on 2N), warm chains, checks; no fallback.\n"
           f"  default (cold): the measured default path, {MEASURED_COLD_METHOD} then the other\n"
-          "  solver when it fails (times summed), no SNOPT. ratio = ipm (or default) / peer,\n"
+          "  solver when it fails (times summed), no SNOPT; default (warm, chain): ipm, then\n"
+          "  IPOPT warm when ipm fails (OcpSettings.warm_fallback; counted as an ipm failure\n"
+          "  in the ipm row). ratio = ipm (or default) / peer,\n"
           "  medians; equal opt = both succeeded and |J_a - J_b| <= 1e-4 (1 + |J|); failures =\n"
           "  not a checked plan (statuses in the JSON). CPU =\n"
           "  this process's CPU time, up to the checked plan. Machine load during the run: "
@@ -309,7 +327,7 @@ def _verdicts(speed: dict) -> list[list]:
     def cpu(n: int, key: str) -> np.ndarray:
         return np.array(speed[n]["records"][key]["cpu"]) * 1e3
 
-    warm, cold = cpu(GOAL_N, f"warm/{MEASURED_WARM_METHOD}"), cpu(GOAL_N, "cold/default")
+    warm, cold = cpu(GOAL_N, "warm/default"), cpu(GOAL_N, "cold/default")
     peer_w, peer_c = _pct(cpu(GOAL_N, f"warm/{PEER}"), 50), _pct(cpu(GOAL_N, f"cold/{PEER}"), 50)
     checks = [
         (f"N = {GOAL_N} warm median <= {GOAL_WARM_RATIO}x the peer's", _pct(warm, 50) / peer_w,
@@ -324,8 +342,12 @@ def _verdicts(speed: dict) -> list[list]:
     ]
     rows = [[name, f"{v:.3g}", "PASS" if v <= goal else "FAIL"] for name, v, goal in checks]
     for n, res in speed.items():
-        fails = res["records"]["cold/default"]["fail"]
-        total = fails + len(res["records"]["cold/default"]["cpu"])
-        rows.append([f"N = {n} cold failures = 0", f"{fails}/{total}",
-                     "PASS" if fails == 0 else "FAIL"])
+        for kind in ("cold", "warm"):
+            fails = res["records"][f"{kind}/default"]["fail"]
+            total = fails + len(res["records"][f"{kind}/default"]["cpu"])
+            rows.append([f"N = {n} {kind} failures = 0", f"{fails}/{total}",
+                         "PASS" if fails == 0 else "FAIL"])
+        fb = res.get("warm_fallbacks", {})
+        rows.append([f"N = {n} warm ipm -> IPOPT fallbacks (typed ipm outcome)",
+                     "; ".join(f"{k}: {v}" for k, v in fb.items() if v) or "none", "-"])
     return rows
