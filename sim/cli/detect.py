@@ -1,8 +1,11 @@
 """``rlpf-dock detect SCAN.json|SCANS.jsonl [--pallet P ...] [--sensor S] [--image IMG.png
 --camera CAM.yaml] [--png debug.png]``.
 
-Prints one JSON object per scan: ``{"detections": [...], "candidates": [...],
-"timing_ms": {...}}``. With ``--image`` and ``--camera`` (a camera file whose ``X_LC`` is the
+Prints one JSON object per scan: ``{"detections": [...], "blocked": [...], "coarse": [...],
+"candidates": [...]}`` (``--timing``: and ``"timing_ms"``). ``detections`` are pallets to fork
+from (pose within 3 cm / 1 deg at 3 sigma); ``coarse`` are pallets whose pose is less precise
+(far, or few beams: approach and look again); ``blocked`` are pallets with something in their
+approach corridor. With ``--image`` and ``--camera`` (a camera file whose ``X_LC`` is the
 LRF-camera calibration), ambiguous candidates go through the camera consensus (accepted only
 if the image confirms them; a missing, unreadable, black or saturated image rejects them, with
 the reason in the candidate's ``camera`` entry). ``--png debug.png`` draws the laser stages
