@@ -311,17 +311,31 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     n_plans = _wait_for(browser, "return viewer.scene_tree.find(['plan']) && "
                                  "Object.keys(viewer.scene_tree.find(['plan']).children).length")
     assert n_plans >= 2
-    # a moment in the middle of the run: the overlay shows that moment's readout
-    t_mid, lines_mid = rows[len(rows) // 2]
-    phase_mid = re.search(r"phase: ([a-z]+)", lines_mid[0])[1]
-    browser.execute_script("viewer.animator.pause();" + SEEK, t_mid + 0.01)
-    at = _wait_for(browser, "const e = document.getElementById('rlpf-readout'); "
-                            f"return e.dataset.time === '{t_mid:.2f}' && e.textContent")
-    assert at.split("\n") == lines_mid
-    assert "target: pallet 0 (epal-800)" in at
-    assert {k for k, v in browser.execute_script(LAMP).items() if v} == {phase_mid}
-    assert browser.execute_script(PLANS_SHOWN) == 1  # the plan of the moment, not all
-    _shot(browser, "replay_mid.png")
+    # moments over the run (each phase's first row among them): the overlay shows that
+    # moment's readout, the lamp and sign over the mast that moment's phase
+    firsts = {}
+    for k, (_, lines) in enumerate(rows):
+        firsts.setdefault(re.search(r"phase: ([a-z]+)", lines[0])[1], k)
+    picks = sorted(set(firsts.values()) | {len(rows) // 3, len(rows) // 2})
+    browser.execute_script("viewer.animator.pause();")
+    for k in picks:
+        t_k, lines_k = rows[k]
+        browser.execute_script(SEEK, t_k + 0.01)
+        at = _wait_for(browser, "const e = document.getElementById('rlpf-readout'); "
+                                f"return e.dataset.time === '{t_k:.2f}' && e.textContent")
+        assert at.split("\n") == lines_k
+        assert "target: pallet 0 (epal-800)" in at
+        phase_k = re.search(r"phase: ([a-z]+)", lines_k[0])[1]
+        assert {p for p, v in browser.execute_script(LAMP).items() if v} == {phase_k}, t_k
+        if k == len(rows) // 2:
+            assert browser.execute_script(PLANS_SHOWN) == 1  # the plan of the moment only
+            _shot(browser, "replay_mid.png")
+    # the signs' text textures arrived (phase names over the mast, TARGET over the pallet)
+    for path in (["target", "sign"], ["forklift", "phase", phase_k, "sign"]):
+        assert _wait_for(browser, f"const o = viewer.scene_tree.find({path + ['<object>']})"
+                                  ".object; const m = o.material || (o.children[0] || {})"
+                                  ".material; return m && m.map && m.map.image && "
+                                  "m.map.image.width > 0")
     browser.execute_script(SEEK, duration)
     end = _wait_for(browser, f"const t = document.getElementById('rlpf-readout').textContent;"
                              f" return t.includes('phase: {res.controller.phase}') && t")

@@ -36,8 +36,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+from pydrake.common import MemoryFile
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Box, Cylinder, Meshcat, Rgba, Sphere
+from pydrake.geometry import Box, Cylinder, InMemoryMesh, Mesh, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.framework import LeafSystem
@@ -164,6 +165,33 @@ def axis_marker(meshcat: Meshcat, path: str, rgba: Rgba, length: float = 1.4) ->
     meshcat.SetTransform(f"{path}/origin", RigidTransform([0.0, 0.0, 0.12]))
 
 
+def text_sign(text: str, height: float, rgb: tuple[float, float, float]) -> Mesh:
+    """A two-sided upright sign (an in-memory OBJ with a PNG texture drawn by OpenCV): the
+    text in ``rgb`` on dark grey, ``height`` m tall, in the sign's y-z plane centred on its
+    origin, readable from -x (and, mirrored back, from +x)."""
+    import cv2
+
+    scale, thick, pad = 1.6, 3, 14
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
+    img = np.full((h + base + 2 * pad, w + 2 * pad, 3), 40, np.uint8)
+    bgr = tuple(int(255 * c) for c in rgb[::-1])
+    cv2.putText(img, text, (pad, pad + h), cv2.FONT_HERSHEY_SIMPLEX, scale, bgr, thick,
+                cv2.LINE_AA)
+    png = cv2.imencode(".png", img)[1].tobytes()
+    hw = 0.5 * height * img.shape[1] / img.shape[0]
+    hh = 0.5 * height
+    # front (normal -x, read from -x: +y is the reader's right) and back (normal +x)
+    obj = "\n".join([
+        "mtllib sign.mtl", "usemtl sign",
+        f"v 0 {hw} {-hh}", f"v 0 {-hw} {-hh}", f"v 0 {-hw} {hh}", f"v 0 {hw} {hh}",
+        "vt 0 0", "vt 1 0", "vt 1 1", "vt 0 1", "vn -1 0 0", "vn 1 0 0",
+        "f 1/1/1 2/2/1 3/3/1 4/4/1", "f 2/1/2 1/2/2 4/3/2 3/4/2", ""])
+    mtl = "newmtl sign\nKa 1 1 1\nKd 1 1 1\nmap_Kd sign.png\n"
+    return Mesh(InMemoryMesh(mesh_file=MemoryFile(obj, ".obj", "sign.obj"), supporting_files={
+        "sign.mtl": MemoryFile(mtl, ".mtl", "sign.mtl"),
+        "sign.png": MemoryFile(png, ".png", "sign.png")}))
+
+
 def target_marker(meshcat: Meshcat, X_WP: Pose2, length: float, width: float) -> None:
     """The target pallet's marker under /target: a translucent green halo around its
     footprint and a green pin (pole and ball) above its centre."""
@@ -175,16 +203,21 @@ def target_marker(meshcat: Meshcat, X_WP: Pose2, length: float, width: float) ->
     meshcat.SetObject("/target/pin", Sphere(0.14), TARGET_GREEN)
     meshcat.SetTransform("/target/pin", RigidTransform([0.0, 0.0, 1.7]))
     meshcat.SetTransform("/target/halo", RigidTransform([0.0, 0.0, 0.11]))
+    meshcat.SetObject("/target/sign", text_sign("TARGET", 0.45, (0.3, 1.0, 0.45)))
+    meshcat.SetTransform("/target/sign", RigidTransform([0.0, 0.0, 2.1]))
     meshcat.SetTransform("/target", X3(X_WP @ Pose2(length / 2, 0.0, 0.0)))
 
 
 def phase_lamps(meshcat: Meshcat, spec: VehicleSpec) -> None:
-    """One lamp per phase above the mast (/forklift/phase/<phase>), all hidden."""
+    """One lamp per phase above the mast (/forklift/phase/<phase>: a ball and a sign with
+    the phase's name, readable from behind the truck), all hidden."""
     x = float(np.asarray(spec.body_outline)[:, 0].max())
     meshcat.SetTransform("/forklift/phase", RigidTransform([x, 0.0, 2.4]))
     for ph in PHASES:
         path = f"/forklift/phase/{ph}"
-        meshcat.SetObject(path, Sphere(0.16), Rgba(*PHASE_COLORS[ph], 1.0))
+        meshcat.SetObject(f"{path}/lamp", Sphere(0.16), Rgba(*PHASE_COLORS[ph], 1.0))
+        meshcat.SetObject(f"{path}/sign", text_sign(str(ph).upper(), 0.4, PHASE_COLORS[ph]))
+        meshcat.SetTransform(f"{path}/sign", RigidTransform([0.0, 0.0, 0.4]))
         meshcat.SetProperty(path, "visible", False)
 
 
