@@ -232,12 +232,13 @@ class MeshcatVisualizer(LeafSystem):
         self.set_name("meshcat_visualizer")
         self.meshcat, self.scene, self.spec, self.fps = meshcat, scene, spec, fps
         self.scan_every = scan_every
-        self.DeclareVectorInputPort("plant_state", NX)
-        self.DeclareAbstractInputPort("scan", AbstractValue.Make(
+        self._state_port = self.DeclareVectorInputPort("plant_state", NX)
+        self._scan_port = self.DeclareAbstractInputPort("scan", AbstractValue.Make(
             LaserScan(0.0, 0.01, 0.0, 1.0, np.full(2, np.inf))))
-        self.DeclareAbstractInputPort("pallet_estimate", AbstractValue.Make(
-            PalletEstimate(np.zeros(3), np.eye(3))))
-        self.DeclareAbstractInputPort("controller_status", AbstractValue.Make(ControllerState()))
+        self._estimate_port = self.DeclareAbstractInputPort(
+            "pallet_estimate", AbstractValue.Make(PalletEstimate(np.zeros(3), np.eye(3))))
+        self._status_port = self.DeclareAbstractInputPort(
+            "controller_status", AbstractValue.Make(ControllerState()))
         self.DeclarePeriodicPublishEvent(1.0 / fps, 0.0, self._publish)
         self._recording = False
         self._keyed: set[str] = set()  # paths with a visibility key in the recording
@@ -337,7 +338,7 @@ class MeshcatVisualizer(LeafSystem):
 
     def _publish(self, context) -> None:
         m, t = self.meshcat, float(context.get_time())
-        z = self.get_input_port(0).Eval(context)
+        z = self._state_port.Eval(context)
         X_WV = Pose2(float(z[X]), float(z[Y]), float(z[PSI]))
         m.SetTransform("/forklift", X3(X_WV), **self._tr(t))
         m.SetTransform("/forklift/wheels/rear", RigidTransform(
@@ -345,15 +346,15 @@ class MeshcatVisualizer(LeafSystem):
         self._path.append(np.array([z[X], z[Y], 0.01]))
         if len(self._path) % int(self.fps) == 2:
             m.SetLine("/path", np.array(self._path).T, 2.0, Rgba(0, 0, 0, 1))
-        est: PalletEstimate = self.get_input_port(2).Eval(context)
+        est: PalletEstimate = self._estimate_port.Eval(context)
         m.SetTransform("/perception/detected", X3(Pose2.from_array(est.mean)), **self._tr(t))
-        scan: LaserScan = self.get_input_port(1).Eval(context)
+        scan: LaserScan = self._scan_port.Eval(context)
         if scan.meta.get("valid") and scan.stamp > self._last_scan:
             self._last_scan = scan.stamp
             self._scan_k += 1
             if self._scan_k % self.scan_every == 1 or self.scan_every == 1:
                 self._draw_scan(scan, t)
-        st: ControllerState = self.get_input_port(3).Eval(context)
+        st: ControllerState = self._status_port.Eval(context)
         if st.phase != self._phase:
             if self._phase is not None:
                 self._visible(f"/forklift/phase/{self._phase}", False, t)
