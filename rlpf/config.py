@@ -98,6 +98,9 @@ class FinderConfig:
     duplicate_distance: float = 0.10  # m: candidates closer than this are one pallet
     duplicate_angle_deg: float = 5.0
     consensus: ConsensusConfig = field(default_factory=ConsensusConfig)  # the camera's gates
+    camera_confirms_all: bool = False  # with an image, the camera must also confirm pallets
+    #   the laser accepts (the paper asks it only in the PCP 80-90 % band): a 2D section cannot
+    #   tell a pallet from boxes laid out like its blocks; costs the pallets the camera rejects
 
     def __post_init__(self) -> None:
         if self.resolution <= 0 or self.resolution > 0.2:

@@ -416,7 +416,9 @@ class PalletFinder:
                 "more precise or with higher PCP")
             ctx.claimed.remove(dup)
             ctx.drop_detection(dup)
-        if c.status == AMBIGUOUS:
+        asks = c.status == AMBIGUOUS or (self.config.camera_confirms_all and c.status == ACCEPTED
+                                         and ctx.image is not None)
+        if asks:
             self._consensus(c, ctx)
             if c.status == REJECTED:  # the camera said no: it claims nothing
                 return False

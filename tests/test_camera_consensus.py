@@ -387,3 +387,29 @@ def test_two_confirmed_overlapping_hypotheses_are_both_refused(renderer):
         assert min(np.hypot(d.X_LP.x - t.x, d.X_LP.y - t.y) for t in truth) < 0.05
     contradicted = [c for c in res.candidates if "neither is trusted" in c.reason]
     assert len(contradicted) >= 2 and all(c.status == REJECTED for c in contradicted)
+
+
+def test_camera_confirms_all_refuses_a_pallet_shaped_box_cluster(renderer):
+    """Nine boxes at exactly an EPAL's block positions and depths: the 2D section of a pallet,
+    which the laser accepts. With ``camera_confirms_all`` the image (no boards, boxes of other
+    heights) must confirm it too, and it is refused; without the option it stays accepted (the
+    paper asks the camera only in the PCP 80-90 % band)."""
+    X = Pose2(2.2, 0.1, np.radians(6.0))
+    for seed in range(6):  # the first layout the laser accepts (jitter-free, exact depths)
+        rng = np.random.default_rng(seed)
+        sc = Scene("d", [], [disturber_cluster(X, rng, jitter=0.0, with_rear=True,
+                                               depth_factor=(1.0, 1.0)), wall()], seed=4)
+        spec = load_scanner("nanoscan3")
+        scan = LaserScan.from_spec(spec, sc.scan(spec, np.random.default_rng(seed))[0])
+        laser = PalletFinder(["epal-800"], spec).find(scan)
+        if laser.detections:
+            break
+    assert laser.detections, "the laser alone should take the cluster for a pallet"
+    img = renderer.render(sc)
+    plain = PalletFinder(["epal-800"], spec).find(scan, image=img, camera=CAM)
+    assert plain.detections
+    strict = PalletFinder(["epal-800"], spec, FinderConfig(camera_confirms_all=True)).find(
+        scan, image=img, camera=CAM)
+    assert not strict.detections and not strict.coarse
+    judged = [c for c in strict.candidates if c.camera is not None]
+    assert judged and all(c.status == REJECTED for c in judged)
