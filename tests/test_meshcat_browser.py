@@ -135,6 +135,31 @@ return arguments[0].map(p => { const v = cam.position.clone().set(p[0], p[1], p[
                                v.project(cam); return [v.x, v.y, v.z]; });
 """
 PLAN_T = r"plan: T ([0-9.]+) s, s ([0-9.]+) m"
+# the text texture on show of the camera-fixed HUD ``arguments[0]`` (null before one is
+# decoded); the HUD's node must be a child of the page's camera (fixed in the view)
+HUD_SRC = """
+const root = viewer.scene_tree.find(['Cameras', 'default', 'rotated', '<object>', 'rlpf']);
+if (root.object.parent !== viewer.camera) return 'not in the camera';
+const n = root.children[arguments[0]];
+if (!n) return null;
+for (const k of ['a', 'b']) {
+  const c = n.children[k];
+  if (c && c.object.visible && c.children['<object>']) {
+    const o = c.children['<object>'].object;
+    const m = o.material || (o.children[0] || {}).material;
+    const img = m && m.emissiveMap && m.emissiveMap.image;
+    return img && img.width > 0 ? img.src : null;
+  }
+}
+return null;
+"""
+
+
+def _hud(name: str, other_than: str | None = None) -> str:
+    """A script returning the HUD ``name``'s texture on show (other than ``other_than``)."""
+    body = HUD_SRC.replace("arguments[0]", repr(name))
+    cond = f" && s !== {other_than!r}" if other_than else ""
+    return f"const s = (() => {{{body}}})(); return s && s.startsWith('data:'){cond} && s"
 
 
 def _click_slider(drv, name: str, fraction: float) -> None:
@@ -205,6 +230,8 @@ def test_tune_page_view_plan_feedback_slider_and_save(browser, tmp_path):
         "const v = viewer.scene_tree.find(['forklift']).object.position; return [v.x, v.y];")
     assert fk == pytest.approx([sc.X_WV0.x, sc.X_WV0.y], abs=1e-6)
     assert _wait_for(browser, "return viewer.scene_tree.find(['target']).children.pin && 1")
+    hud0 = _poll_until(page, browser, _hud("tune"))  # the plan at the bottom of the view
+    assert hud0.startswith("data:image/png")
     # a slider moved in the browser: a new plan, its T in the page
     _click_slider(browser, "w_T (1/s)", 0.8)
     new_T = f"const t = ({PANEL_TEXT.removeprefix('return ')}); const m = t.match(/{PLAN_T}/);" \
@@ -213,6 +240,8 @@ def test_tune_page_view_plan_feedback_slider_and_save(browser, tmp_path):
     w = meshcat.GetSliderValue("w_T (1/s)")
     assert w > 2.0 and T1 != T0
     assert page.plan_lines[0].startswith(f"plan: T {T1:.2f} s")
+    hud1 = _poll_until(page, browser, _hud("tune", hud0))
+    assert hud1.startswith("data:image/png")  # the view's text followed the new plan
     # "Save config" in the page: a commented, rounded YAML the typed loader reads back
     _click_button(browser, "Save config")
     _poll_until(page, browser, f"return ({PANEL_TEXT.removeprefix('return ')})"
@@ -273,6 +302,7 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
                 browser, f"const t = ({PANEL_TEXT.removeprefix('return ')}); "
                          r"return /t +[1-9][0-9.]* s \| phase: [a-z]+/.test(t) && t",
                 timeout=120)
+            seen["hud"] = _wait_for(browser, _hud("readout"))
             _shot(browser, "simulate_live.png")
         except AssertionError as e:
             seen["error"] = str(e)
@@ -300,6 +330,10 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     assert t_end == pytest.approx(res.sim_time, abs=0.06)
     assert set(_wait_for(browser, "return Object.keys(viewer.scene_tree.find(['target'])"
                                   ".children)")) >= {"halo", "pin", "pole"}
+    # the same lines fixed in the view (a texture that changed as the run went on)
+    assert seen["hud"].startswith("data:image/png")
+    hud_end = _wait_for(browser, _hud("readout", seen["hud"]))
+    assert hud_end.startswith("data:image/png")
     # the replay: the recording, and the readout overlay at the animation's time
     html = loop.visualizer.save_html(tmp_path / "replay.html")
     assert "set_animation" in html.read_text()
@@ -308,6 +342,9 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     assert "forks" in parts and "phase" in parts
     duration = _wait_for(browser, "return viewer.animator.duration")
     assert duration == pytest.approx(res.sim_time, abs=0.2)
+    assert browser.execute_script(  # the overlay, not the live HUD's last text
+        "return viewer.scene_tree.find(['Cameras', 'default', 'rotated', '<object>', "
+        "'rlpf']).object.visible") is False
     n_plans = _wait_for(browser, "return viewer.scene_tree.find(['plan']) && "
                                  "Object.keys(viewer.scene_tree.find(['plan']).children).length")
     assert n_plans >= 2
@@ -334,8 +371,8 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     for path in (["target", "sign"], ["forklift", "phase", phase_k, "sign"]):
         assert _wait_for(browser, f"const o = viewer.scene_tree.find({path + ['<object>']})"
                                   ".object; const m = o.material || (o.children[0] || {})"
-                                  ".material; return m && m.map && m.map.image && "
-                                  "m.map.image.width > 0")
+                                  ".material; const x = m && m.emissiveMap; "
+                                  "return x && x.image && x.image.width > 0")
     browser.execute_script(SEEK, duration)
     end = _wait_for(browser, f"const t = document.getElementById('rlpf-readout').textContent;"
                              f" return t.includes('phase: {res.controller.phase}') && t")

@@ -11,11 +11,12 @@ Sliders (short labels that fit Meshcat's panel; units here):
 * the vehicle: steer lag tau (s), tire B (1/rad), C, mu.
 
 Moving a slider re-plans the open-loop OCP from the start and redraws it (``/tune/plan``);
-the plan's T, s, J and solver status (or "no plan (status)" and why) are shown in the page,
-below the buttons, and printed. "Re-run" runs the closed loop with the current values (its
-readout and verdict in the page too), "Save config" writes the config YAML (``--out``, each
-key with its unit as a comment, values rounded) that ``simulate --config`` reads, "Stop"
-quits. ``--runs N`` runs N closed loops with the initial values and exits (no browser).
+the plan's T, s, J and solver status (or "no plan (status)" and why) are shown in the page
+(below the buttons and at the bottom of the view) and printed. "Re-run" runs the closed
+loop with the current values (its readout and verdict in the page too), "Save config"
+writes the config YAML (``--out``, each key with its unit as a comment, values rounded)
+that ``simulate --config`` reads, "Stop" quits. ``--runs N`` runs N closed loops with the
+initial values and exits (no browser needed).
 Meshcat's own scene tree stays open at the top of the panel: Drake's Meshcat has no way to
 fold it (meshcat.js opens that folder when it builds the panel).
 """
@@ -123,6 +124,7 @@ class TunePage:
         from sim.closed_loop.laser import default_X_VL
         from sim.closed_loop.visualizer import (
             X3,
+            CameraHud,
             PageReadout,
             draw_forklift,
             draw_scene,
@@ -140,14 +142,19 @@ class TunePage:
         first_view(meshcat, scenario.X_WV0, scenario.prior_X_WP)
         add_tuning_controls(meshcat, cfg, vehicle)
         self.feedback = PageReadout(meshcat, "tune")
+        self.hud = CameraHud(meshcat, "tune", top=False)
         self.clicks = {b: meshcat.GetButtonClicks(b) for b in BUTTONS}
         self.last = None
         self.saved = False
         self.plan_lines: list[str] = []
         self.run_line = self.save_line = ""
+        self._touched = 0.0
 
     def _show(self) -> None:
-        self.feedback.show(self.plan_lines + [x for x in (self.run_line, self.save_line) if x])
+        lines = self.plan_lines + [x for x in (self.run_line, self.save_line) if x]
+        self.feedback.show(lines)
+        self.hud.show(lines)
+        self.hud.flush()
 
     def preview(self, c, ov: dict):
         """Plan the OCP from the start with config c and vehicle overrides ov; draw it and
@@ -208,6 +215,13 @@ class TunePage:
     def poll(self) -> bool:
         """One round: re-plan if a slider moved, act on the buttons clicked since the last
         round. False once "Stop" was clicked."""
+        from sim.closed_loop.visualizer import HUD_ROOT
+
+        if time.monotonic() > self._touched + 1.0:
+            # any message makes meshcat.js render again: the text textures (signs, HUD)
+            # decoded since the last frame show up, also in a page opened later
+            self.meshcat.SetProperty(HUD_ROOT, "visible", True)
+            self._touched = time.monotonic()
         c, ov = read_controls(self.meshcat, self.cfg)
         key = (c, tuple(sorted(ov.items())))
         if key != self.last:

@@ -59,6 +59,8 @@ PHASE_COLORS = {Phase.APPROACH: (0.2, 0.5, 1.0), Phase.INSERT: (0.1, 0.8, 0.2),
                 Phase.DONE: (0.2, 0.9, 0.9), Phase.REFUSED: (0.9, 0.1, 0.1)}
 READOUT_CHARS = 40  # longest readout line that fits the control panel's row (245 px)
 READOUT_PERIOD = 0.2  # s of simulated time between readout refreshes (and phase changes)
+HUD_PERIOD = 0.5  # s of simulated time between the view's text refreshes (each shows the
+# text loaded at the one before: the browser has that long to decode its texture)
 
 
 def fit(text: str, n: int = READOUT_CHARS) -> str:
@@ -165,31 +167,96 @@ def axis_marker(meshcat: Meshcat, path: str, rgba: Rgba, length: float = 1.4) ->
     meshcat.SetTransform(f"{path}/origin", RigidTransform([0.0, 0.0, 0.12]))
 
 
-def text_sign(text: str, height: float, rgb: tuple[float, float, float]) -> Mesh:
-    """A two-sided upright sign (an in-memory OBJ with a PNG texture drawn by OpenCV): the
-    text in ``rgb`` on dark grey, ``height`` m tall, in the sign's y-z plane centred on its
-    origin, readable from -x (and, mirrored back, from +x)."""
+def text_png(lines: list[str], rgb=(1.0, 1.0, 1.0), scale: float = 1.6,
+             thick: int = 3) -> tuple[bytes, float]:
+    """(PNG, width / height) of text lines drawn by OpenCV (Hershey simplex) in ``rgb`` on
+    dark grey."""
     import cv2
 
-    scale, thick, pad = 1.6, 3, 14
-    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
-    img = np.full((h + base + 2 * pad, w + 2 * pad, 3), 40, np.uint8)
+    font, pad = cv2.FONT_HERSHEY_SIMPLEX, int(9 * scale)
+    sizes = [cv2.getTextSize(t or " ", font, scale, thick) for t in lines]
+    asc = max(h for (_, h), _ in sizes)
+    step = asc + max(b for _, b in sizes) + pad // 2
+    img = np.full((step * len(lines) + 2 * pad - pad // 2,
+                   max(w for (w, _), _ in sizes) + 2 * pad, 3), 40, np.uint8)
     bgr = tuple(int(255 * c) for c in rgb[::-1])
-    cv2.putText(img, text, (pad, pad + h), cv2.FONT_HERSHEY_SIMPLEX, scale, bgr, thick,
-                cv2.LINE_AA)
-    png = cv2.imencode(".png", img)[1].tobytes()
-    hw = 0.5 * height * img.shape[1] / img.shape[0]
-    hh = 0.5 * height
+    for i, t in enumerate(lines):
+        cv2.putText(img, t, (pad, pad + asc + i * step), font, scale, bgr, thick, cv2.LINE_AA)
+    return cv2.imencode(".png", img)[1].tobytes(), img.shape[1] / img.shape[0]
+
+
+def _textured(name: str, png: bytes, verts: list[str], normals: list[str],
+              faces: list[str]) -> Mesh:
+    """An in-memory OBJ whose material shows the PNG unlit (emissive map: readable
+    whatever the lights)."""
+    obj = "\n".join([f"mtllib {name}.mtl", f"usemtl {name}", *verts,
+                     "vt 0 0", "vt 1 0", "vt 1 1", "vt 0 1", *normals, *faces, ""])
+    mtl = f"newmtl {name}\nKa 0 0 0\nKd 0 0 0\nKs 0 0 0\nKe 1 1 1\nmap_Ke {name}.png\n"
+    return Mesh(InMemoryMesh(mesh_file=MemoryFile(obj, ".obj", f"{name}.obj"),
+                             supporting_files={
+                                 f"{name}.mtl": MemoryFile(mtl, ".mtl", f"{name}.mtl"),
+                                 f"{name}.png": MemoryFile(png, ".png", f"{name}.png")}))
+
+
+def text_sign(text: str, height: float, rgb: tuple[float, float, float]) -> Mesh:
+    """A two-sided upright sign: the text in ``rgb`` on dark grey, ``height`` m tall, in
+    the sign's y-z plane centred on its origin, readable from -x (mirrored from +x)."""
+    png, aspect = text_png([text], rgb)
+    hw, hh = 0.5 * height * aspect, 0.5 * height
     # front (normal -x, read from -x: +y is the reader's right) and back (normal +x)
-    obj = "\n".join([
-        "mtllib sign.mtl", "usemtl sign",
-        f"v 0 {hw} {-hh}", f"v 0 {-hw} {-hh}", f"v 0 {-hw} {hh}", f"v 0 {hw} {hh}",
-        "vt 0 0", "vt 1 0", "vt 1 1", "vt 0 1", "vn -1 0 0", "vn 1 0 0",
-        "f 1/1/1 2/2/1 3/3/1 4/4/1", "f 2/1/2 1/2/2 4/3/2 3/4/2", ""])
-    mtl = "newmtl sign\nKa 1 1 1\nKd 1 1 1\nmap_Kd sign.png\n"
-    return Mesh(InMemoryMesh(mesh_file=MemoryFile(obj, ".obj", "sign.obj"), supporting_files={
-        "sign.mtl": MemoryFile(mtl, ".mtl", "sign.mtl"),
-        "sign.png": MemoryFile(png, ".png", "sign.png")}))
+    return _textured("sign", png, [f"v 0 {hw} {-hh}", f"v 0 {-hw} {-hh}", f"v 0 {-hw} {hh}",
+                                   f"v 0 {hw} {hh}"], ["vn -1 0 0", "vn 1 0 0"],
+                     ["f 1/1/1 2/2/1 3/3/1 4/4/1", "f 2/1/2 1/2/2 4/3/2 3/4/2"])
+
+
+# Objects under the node of Meshcat's camera object are children of the camera in
+# meshcat.js's three.js scene: they stay fixed in the view (a HUD). Hidden in saved replays.
+HUD_ROOT = "/Cameras/default/rotated/<object>/rlpf"
+HUD_HALF_VIEW = 0.76  # m, half the height Meshcat's camera (75 deg field of view) sees 1 m
+# ahead of it, where the HUD's text lies
+
+
+class CameraHud:
+    """Lines of text fixed at the top (or bottom) centre of the view: a textured quad 1 m
+    ahead of Meshcat's camera. Two buffers: each :meth:`show` shows the text loaded by the
+    previous call and loads the new one into the hidden buffer (the browser decodes its
+    texture while the other is on show: no blank frame), so the text lags one call."""
+
+    LINE = 0.04  # m of text line height at 1 m from the camera (about 1/38 of the view)
+
+    def __init__(self, meshcat: Meshcat, name: str, top: bool = True):
+        self.meshcat, self.path, self.top = meshcat, f"{HUD_ROOT}/{name}", top
+        self._k = 0
+        self._lines: list[str] | None = None
+        meshcat.Delete(self.path)
+
+    def _buf(self, k: int) -> str:
+        return f"{self.path}/{'ab'[k % 2]}"
+
+    def show(self, lines: list[str]) -> None:
+        if lines == self._lines:
+            return
+        self._lines = list(lines)
+        m, k = self.meshcat, self._k
+        if k > 0:
+            m.SetProperty(self._buf(k - 1), "visible", True)
+        m.SetProperty(self._buf(k), "visible", False)
+        png, aspect = text_png(lines, scale=0.8, thick=2)
+        h = self.LINE * len(lines)
+        w = h * aspect
+        quad = [f"v {-w / 2} {-h / 2} 0", f"v {w / 2} {-h / 2} 0", f"v {w / 2} {h / 2} 0",
+                f"v {-w / 2} {h / 2} 0"]
+        m.SetObject(self._buf(k), _textured("hud", png, quad, ["vn 0 0 1"],
+                                             ["f 1/1/1 2/2/1 3/3/1 4/4/1"]))
+        y = (HUD_HALF_VIEW - 0.02 - h / 2) * (1.0 if self.top else -1.0)
+        m.SetTransform(self._buf(k), RigidTransform([0.0, y, -1.0]))
+        self._k += 1
+
+    def flush(self) -> None:
+        """Show the last text loaded now."""
+        if self._k > 0:
+            self.meshcat.SetProperty(self._buf(self._k - 1), "visible", True)
+            self.meshcat.SetProperty(self._buf(self._k), "visible", False)
 
 
 def target_marker(meshcat: Meshcat, X_WP: Pose2, length: float, width: float) -> None:
@@ -279,6 +346,8 @@ class MeshcatVisualizer(LeafSystem):
         self._last_lines: list[str] = []
         self._t_last = 0.0
         self._readout = PageReadout(m)
+        self._hud = CameraHud(m, "readout")
+        self._hud_t = -np.inf
         self._readout_t = -np.inf
         self.timeline: list[tuple[float, list[str]]] = []  # (t s, readout lines)
 
@@ -290,8 +359,9 @@ class MeshcatVisualizer(LeafSystem):
         self._keyed = set()
 
     def finish_recording(self) -> None:
-        self._readout_t = -np.inf  # the last state of the run, whatever the refresh period
+        self._readout_t = self._hud_t = -np.inf  # the run's last state, whatever the periods
         self._show_readout(self._t_last, self._last_lines)
+        self._hud.flush()
         if self._recording:
             self.meshcat.StopRecording()
             self.meshcat.PublishRecording()
@@ -312,14 +382,19 @@ class MeshcatVisualizer(LeafSystem):
         what = "WRONG PALLET" if contact.get("kind") == "wrong_pallet" else "CONTACT"
         self._contact_lines = [f"{what} at {t:.2f} s: {contact['part']}",
                                f"  into {contact['object']}"]
-        self._readout_t = -np.inf
+        self._readout_t = self._hud_t = -np.inf
         self._show_readout(t, self._last_lines)
+        self._hud.flush()
 
     def save_html(self, path: str | Path) -> Path:
         """Write the self-contained HTML replay of the current scene and recording, with the
         readout as an overlay following the animation's time."""
         path = Path(path)
-        path.write_text(replay_html(self.meshcat.StaticHtml(), self.timeline))
+        self.meshcat.SetProperty(HUD_ROOT, "visible", False)  # the overlay replaces it
+        try:
+            path.write_text(replay_html(self.meshcat.StaticHtml(), self.timeline))
+        finally:
+            self.meshcat.SetProperty(HUD_ROOT, "visible", True)
         return path
 
     # ------------------------------------------------------------------------- publishing
@@ -403,6 +478,9 @@ class MeshcatVisualizer(LeafSystem):
         self._readout_t = t
         lines = (lines or [self._target_text]) + self._contact_lines
         self._readout.show(lines)
+        if t >= self._hud_t + HUD_PERIOD - 1e-9:
+            self._hud.show(lines)
+            self._hud_t = t
         if self._recording or not self.timeline:
             self.timeline.append((t, [fit(x) for x in lines]))
 
