@@ -118,6 +118,12 @@ class CasadiIpopt:
         self._solver(False, int(cold_max_iter), None)
         self._solver(True, int(warm_max_iter), None)
 
+    def shift_warm(self, q: np.ndarray) -> None:
+        """Re-sample the stored multipliers at the fractional old knot positions q (N+1,) of
+        a shifted warm start (:meth:`docking.nlp.DockingNlp.shift_x` / ``shift_g``)."""
+        if self.warm is not None:
+            self.warm = (self.nlp.shift_x(self.warm[0], q), self.nlp.shift_g(self.warm[1], q))
+
     def solve(self, x0: np.ndarray, warm: bool = False, time_limit: float | None = None,
               max_iter: int | None = None, restart: bool = False) -> NlpOutcome:
         """Solve from x0 (scaled); ``warm`` (and not ``restart``) with the last solve's

@@ -266,6 +266,7 @@ class InteriorPointSolver:
         t_start = time.process_time()
         max_iter = self.max_iter if max_iter is None else max_iter
         prob = self._problem()
+        self._last_free = prob.free
         self._times = [0.0, 0.0]  # eval, linalg (s)
         it_ = self._initial_point(prob, x0, warm, restart)
         restart = self._restarted
@@ -291,6 +292,25 @@ class InteriorPointSolver:
             return self._outcome(it_, stop.status, k, stop.reason, restart)
         return self._outcome(it_, SolverStatus.ITERATION_LIMIT, k,
                              f"no convergence in {max_iter} interior-point iterations", restart)
+
+    def shift_warm(self, q: np.ndarray) -> None:
+        """Re-sample the stored multipliers at the fractional old knot positions q (N+1,) of a
+        shifted warm start (:meth:`docking.nlp.DockingNlp.shift_x` / ``shift_g``): a bound
+        that was active at the old time of a knot is active where that time now is."""
+        free = getattr(self, "_last_free", None)
+        if self.warm is None or free is None or self.warm.zl.shape != free.shape:
+            return
+        nlp, n = self.nlp, self.n
+        out = []
+        for zv in (self.warm.zl, self.warm.zu):
+            full = np.zeros(self.nv)
+            full[free] = zv
+            full[:n] = nlp.shift_x(full[:n], q)
+            lat = np.zeros(nlp.m)
+            lat[self.ineq] = full[n:]
+            full[n:] = nlp.shift_g(lat, q)[self.ineq]
+            out.append(full[free])
+        self.warm = _Warm(nlp.shift_g(self.warm.y, q), out[0], out[1], self.warm.mu)
 
     def _outcome(self, it_: _Iterate, status: SolverStatus, k: int, reason: str,
                  restart: bool) -> NlpOutcome:

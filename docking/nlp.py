@@ -228,6 +228,36 @@ class DockingNlp:
         return np.concatenate([Hkk.ravel(), Hk1.ravel(), Hk1.ravel(), HkT, HkT,
                                [HTT * sT * sT], lat, lat])
 
+    # --- warm starts ----------------------------------------------------------------------------
+    @staticmethod
+    def _interp_rows(V: np.ndarray, pos: np.ndarray, at: np.ndarray) -> np.ndarray:
+        """Rows of V (len(pos), k) at the fractional positions ``at`` (linear, clipped)."""
+        at = np.clip(at, pos[0], pos[-1])
+        i = np.clip(np.searchsorted(pos, at, side="right") - 1, 0, len(pos) - 2)
+        f = ((at - pos[i]) / (pos[i + 1] - pos[i]))[:, None]
+        return V[i] * (1.0 - f) + V[i + 1] * f
+
+    def shift_x(self, v: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """A vector over the variables (e.g. bound multipliers) re-sampled at the fractional
+        old knot positions q (N+1,) of a shifted warm start: knot k's entries from position
+        q_k of the old knots (linear); T's entry kept."""
+        out = np.array(v, dtype=float)
+        out[self.kidx] = self._interp_rows(out[self.kidx], np.arange(self.N + 1.0), q)
+        return out
+
+    def shift_g(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """A vector over the rows (constraint multipliers) re-sampled like :meth:`shift_x`:
+        segment k's defect rows from the old segments at the midpoint of q_k and q_k+1, the
+        u r row of knot k+1 from position q_k+1."""
+        N = self.N
+        out = np.array(y, dtype=float)
+        D = out[:self.m_def].reshape(N, -1)
+        out[:self.m_def] = self._interp_rows(D, np.arange(N) + 0.5,
+                                             0.5 * (q[:-1] + q[1:])).ravel()
+        out[self.m_def:] = self._interp_rows(out[self.m_def:, None], np.arange(1.0, N + 1),
+                                             q[1:])[:, 0]
+        return out
+
     def objective(self, x: np.ndarray, cost: NlpCost) -> float:
         return float(0.5 * x @ (cost.Q @ x) + cost.c @ x + cost.q0)
 

@@ -247,9 +247,12 @@ class OcpSettings:
     # deterministic mode, before the NLP fallback; SolveOptions.alternate)
     cold_alternate: bool = True
     # a warm re-plan the interior point fails (not at its time limit) is solved by IPOPT with
-    # exact Hessians from the same shifted guess, within what is left of the iteration and
-    # time budgets; the plan says so (fallback_status: the interior point's outcome)
+    # exact Hessians from the same shifted guess, within what is left of the call's iteration
+    # and time budgets; the plan says so (fallback_status: the interior point's outcome)
     warm_fallback: bool = True
+    # a warm re-plan re-samples the solvers' stored multipliers at the shifted knots' old
+    # times, as the primal guess is (a bound active at a knot's old time stays active there)
+    shift_multipliers: bool = True
     terminal_weight_pos: float = 1e4  # 1/m^2
     terminal_weight_yaw: float = 1e4  # 1/rad^2
     terminal_tol_pos: float = 0.01  # m
@@ -641,7 +644,10 @@ class DockingOcp:
         psi_t = z0[PSI] + float(wrap_angle(target.yaw - z0[PSI]))
         end = np.array([target.x, target.y, psi_t, st.entry_speed])
         if warm:
-            zg, wg, Tg = self._shifted_guess(self._resume or self._last, z0, end)
+            zg, wg, Tg, q = self._shifted_guess(self._resume or self._last, z0, end)
+            if st.shift_multipliers and self._resume is None:
+                for solver in self._solvers.values():
+                    solver.shift_warm(q)
             if st.start_unmeasured == "plan":
                 z0 = z0.copy()
                 z0[[V, FYR, FYFR, FYFL]] = zg[0, [V, FYR, FYFR, FYFL]]
@@ -690,19 +696,22 @@ class DockingOcp:
     def _warm_fallback(self, plan: DockingPlan, opts: SolveOptions, req: _Request,
                        x0: np.ndarray) -> DockingPlan:
         """A warm re-plan of the interior point that failed (not stopped by its time limit,
-        which resumes) solved by IPOPT warm from the same guess: one more attempt with the
-        iteration budget of an attempt and what is left of ``opts.time_limit``. The plan
-        carries the interior point's outcome (``fallback_status``, ``fallback_solver_
-        status``) and both solves' iterations and times."""
+        which resumes) solved by IPOPT warm from the same guess, within what is left of the
+        call's budgets: ``opts.max_iter`` less the interior point's iterations (a budgeted
+        re-plan stays within its modelled compute time; none left: no fallback) and of
+        ``opts.time_limit``. The plan carries the interior point's outcome
+        (``fallback_status``, ``fallback_solver_status``) and both solves' iterations and
+        times."""
+        left_it = opts.max_iter - (plan.iterations or 0)
         left_t = None if opts.time_limit is None else opts.time_limit - plan.cpu_time
-        if (opts.method != "ipm" or plan.status is PlanStatus.TIME_LIMIT
+        if (opts.method != "ipm" or plan.status is PlanStatus.TIME_LIMIT or left_it <= 0
                 or (left_t is not None and left_t <= 0.0)):
             return plan
         ipopt = self.interface_solver("ipopt_exact")
         if self._mult_plan.get("ipopt_exact") is not self._last:
             ipopt.warm = None  # its multipliers belong to an older plan: from the guess only
-        alt = self._solve_interface(replace(opts, method="ipopt_exact", time_limit=left_t),
-                                    req, x0, None)
+        alt = self._solve_interface(replace(opts, method="ipopt_exact", max_iter=left_it,
+                                            time_limit=left_t), req, x0, None)
         alt.fallback_status, alt.fallback_solver_status = plan.status, plan.solver_status
         alt.fallback_cpu_time = plan.cpu_time
         alt.solve_time += plan.solve_time
@@ -1148,7 +1157,7 @@ class DockingOcp:
         old_end = zg[-1, [X, Y, PSI]]
         blend = np.linspace(0.0, 1.0, N + 1)[:, None]
         zg[:, [X, Y, PSI]] += blend * (np.array(end[:3]) - old_end)
-        return zg, wg, T_new
+        return zg, wg, T_new, (tk - last.t[0]) / (last.T / (len(last.t) - 1))
 
     def forget_multipliers(self) -> None:
         """Forget the interface solvers' multipliers (their next warm start estimates them)."""

@@ -1,5 +1,6 @@
 """A warm re-plan the interior point fails falls back to IPOPT warm (OcpSettings.warm_fallback)
-with the interior point's typed outcome on the plan; not at a time limit, not when disabled."""
+with the interior point's typed outcome on the plan; not at a time limit, not when disabled,
+not past the call's iteration budget."""
 
 from __future__ import annotations
 
@@ -43,8 +44,9 @@ def test_failed_warm_interior_point_falls_back_to_ipopt(chain, monkeypatch, stat
     assert out.warm and out.solver == "ipopt_exact"
     assert out.fallback_status is PLAN_STATUS[status]
     assert out.fallback_solver_status is status
-    # the interior point's two attempts (x0, then restarted) and IPOPT's are counted
-    assert out.iterations > 2 * 7
+    # the interior point's two attempts (x0, then restarted) and IPOPT's are counted, within
+    # the call's budget (the warm default, 60)
+    assert 2 * 7 < out.iterations <= 60
     assert out.cpu_time >= out.fallback_cpu_time > 0.0
     assert "after ipm" in out.reason
 
@@ -63,3 +65,10 @@ def test_no_fallback_when_disabled_or_at_the_time_limit(chain, monkeypatch):
     out = ocp.solve(z1, PALLET, warm_start=True,
                     options=SolveOptions(fallback=False, time_limit=10.0))
     assert out.status is PlanStatus.TIME_LIMIT and out.fallback_status is None
+    # the interior point used the call's iteration budget (60): nothing left to fall back with
+    monkeypatch.setattr(ipm, "solve", _failing(SolverStatus.ITERATION_LIMIT, iterations=30))
+    ocp._last = plan
+    out = ocp.solve(z1, PALLET, warm_start=True, options=SolveOptions(fallback=False,
+                                                                      max_iter=60))
+    assert out.status is PlanStatus.ITERATION_LIMIT and out.fallback_status is None
+    assert out.iterations == 60

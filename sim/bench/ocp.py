@@ -311,6 +311,9 @@ def _speed(spec, report: dict, quick: bool, seed: int) -> None:
     _table("Goals (issue 12): the default paths (cold: "
            f"{MEASURED_COLD_METHOD}, then the other solver; warm: {MEASURED_WARM_METHOD}) "
            "against the peer, CPU", ["goal", "measured", "verdict"], verdicts)
+    _table("Warm re-plans of the interior point that fell back to IPOPT warm (their outcome; the "
+           "default rows count the fallback's result)", ["N", "kind", "ipm outcome", "count"],
+           _fallback_rows(speed))
     report["speed"] = speed
     report["speed_table"] = rows
     report["verdicts"] = verdicts
@@ -347,7 +350,15 @@ def _verdicts(speed: dict) -> list[list]:
             total = fails + len(res["records"][f"{kind}/default"]["cpu"])
             rows.append([f"N = {n} {kind} failures = 0", f"{fails}/{total}",
                          "PASS" if fails == 0 else "FAIL"])
-        fb = res.get("warm_fallbacks", {})
-        rows.append([f"N = {n} warm ipm -> IPOPT fallbacks (typed ipm outcome)",
-                     "; ".join(f"{k}: {v}" for k, v in fb.items() if v) or "none", "-"])
     return rows
+
+
+def _fallback_rows(speed: dict) -> list[list]:
+    """[N, kind, typed outcome of the interior point (plan status / solver status), count] of
+    the warm re-plans that fell back to IPOPT."""
+    rows = []
+    for n, res in speed.items():
+        for kind, counts in res.get("warm_fallbacks", {}).items():
+            for outcome, c in sorted(counts.items()):
+                rows.append([n, kind, outcome, c])
+    return rows or [["-", "-", "none", 0]]

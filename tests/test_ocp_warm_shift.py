@@ -1,0 +1,55 @@
+"""Shifted warm starts: the stored multipliers are re-sampled at the shifted knots' old times
+(DockingNlp.shift_x / shift_g, the solvers' shift_warm), as the primal guess is."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from docking.ocp import DockingOcp, OcpSettings
+from models.frames import Pose2
+
+
+@pytest.fixture(scope="module")
+def ocp(spec):
+    return DockingOcp(spec, OcpSettings(knots=20))
+
+
+def test_shift_is_identity_on_the_knots_and_moves_by_whole_knots(ocp):
+    nlp, N = ocp.nlp, ocp.N
+    rng = np.random.default_rng(0)
+    v, y = rng.normal(size=nlp.n), rng.normal(size=nlp.m)
+    same = np.arange(N + 1.0)
+    np.testing.assert_allclose(nlp.shift_x(v, same), v, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(nlp.shift_g(y, same), y, rtol=0, atol=1e-15)
+    one = np.minimum(np.arange(N + 1.0) + 1.0, N)  # every knot from its successor
+    sx = nlp.shift_x(v, one)
+    np.testing.assert_array_equal(sx[nlp.kidx[:-1]], v[nlp.kidx[1:]])
+    np.testing.assert_array_equal(sx[nlp.kidx[-1]], v[nlp.kidx[-1]])
+    assert sx[nlp.tidx] == v[nlp.tidx]
+    sg = nlp.shift_g(y, one)
+    D, Ds = y[:nlp.m_def].reshape(N, -1), sg[:nlp.m_def].reshape(N, -1)
+    np.testing.assert_allclose(Ds[:-1], D[1:], atol=1e-15)
+    np.testing.assert_allclose(sg[nlp.m_def:-1], y[nlp.m_def + 1:], atol=1e-15)
+    half = nlp.shift_x(v, np.r_[np.arange(N) + 0.5, N])  # halfway: the mean of neighbours
+    np.testing.assert_allclose(half[nlp.kidx[:-1]], 0.5 * (v[nlp.kidx[:-1]] + v[nlp.kidx[1:]]))
+
+
+def test_solvers_shift_their_multipliers_and_keep_them_positive(ocp):
+    plan = ocp.solve([0.0, 0.0, 0.1, 0.3], Pose2(5.5, 0.5, 0.05), warm_start=False)
+    assert plan.success
+    ipopt, ipm = ocp.interface_solver("ipopt_exact"), ocp.interface_solver("ipm")
+    z1 = plan.states_at(np.array([0.1]), ocp.params)[0]
+    warm = ocp.solve(z1, Pose2(5.51, 0.5, 0.05), warm_start=True)
+    assert warm.success and warm.warm and ipm.warm is not None and ipopt.warm is not None
+    q = np.linspace(0.4, ocp.N, ocp.N + 1)
+    zl, zu, y = ipm.warm.zl.copy(), ipm.warm.zu.copy(), ipm.warm.y.copy()
+    ipm.shift_warm(q)
+    assert ipm.warm.zl.shape == zl.shape and ipm.warm.zu.shape == zu.shape
+    assert np.all(ipm.warm.zl >= 0) and np.all(ipm.warm.zu >= 0)
+    assert not np.array_equal(ipm.warm.y, y)
+    np.testing.assert_allclose(ipm.warm.y, ocp.nlp.shift_g(y, q))
+    lam_x, lam_g = ipopt.warm
+    ipopt.shift_warm(q)
+    np.testing.assert_allclose(ipopt.warm[0], ocp.nlp.shift_x(lam_x, q))
+    np.testing.assert_allclose(ipopt.warm[1], ocp.nlp.shift_g(lam_g, q))
