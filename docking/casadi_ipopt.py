@@ -118,6 +118,14 @@ class CasadiIpopt:
         self._solver(False, int(cold_max_iter), None)
         self._solver(True, int(warm_max_iter), None)
 
+    def export_multipliers(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """lam_x (n,), lam_g (m,) of the last converged solve (None: none stored)."""
+        return None if self.warm is None else (self.warm[0].copy(), self.warm[1].copy())
+
+    def import_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
+        """Another solver's multipliers (IPOPT's convention) for the next warm start."""
+        self.warm = (np.array(lam_x, dtype=float), np.array(lam_g, dtype=float))
+
     def shift_warm(self, q: np.ndarray) -> None:
         """Re-sample the stored multipliers at the fractional old knot positions q (N+1,) of
         a shifted warm start (:meth:`docking.nlp.DockingNlp.shift_x` / ``shift_g``)."""

@@ -293,6 +293,30 @@ class InteriorPointSolver:
         return self._outcome(it_, SolverStatus.ITERATION_LIMIT, k,
                              f"no convergence in {max_iter} interior-point iterations", restart)
 
+    def export_multipliers(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The stored multipliers in the NLP's convention (IPOPT's: grad f + J'lam_g + lam_x
+        = 0): lam_x (n,) = zu - zl on the free variables (0 on fixed ones), lam_g = y."""
+        free = getattr(self, "_last_free", None)
+        if self.warm is None or free is None or self.warm.zl.shape != free.shape:
+            return None
+        full = np.zeros(self.nv)
+        full[free] = self.warm.zu - self.warm.zl
+        return full[:self.n], self.warm.y.copy()
+
+    def import_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray) -> None:
+        """Store another solver's multipliers (IPOPT's convention, see
+        :meth:`export_multipliers`) for the next warm start, on the free set of the NLP's
+        bounds as they are now: zl = max(-lam_x, 0), zu = max(lam_x, 0); a slack's from its
+        row's multiplier (d/ds of y'(g - s): zu_s - zl_s = y)."""
+        nlp = self.nlp
+        lbx, ubx = nlp.bounds()
+        lbg, ubg = nlp.constraint_bounds()
+        free = np.flatnonzero(np.r_[lbx, lbg[self.ineq]] != np.r_[ubx, ubg[self.ineq]])
+        full = np.r_[np.asarray(lam_x, dtype=float), np.asarray(lam_g, dtype=float)[self.ineq]]
+        self.warm = _Warm(np.array(lam_g, dtype=float), np.maximum(-full, 0.0)[free],
+                          np.maximum(full, 0.0)[free])
+        self._last_free = free
+
     def shift_warm(self, q: np.ndarray) -> None:
         """Re-sample the stored multipliers at the fractional old knot positions q (N+1,) of a
         shifted warm start (:meth:`docking.nlp.DockingNlp.shift_x` / ``shift_g``): a bound

@@ -645,9 +645,11 @@ class DockingOcp:
         end = np.array([target.x, target.y, psi_t, st.entry_speed])
         if warm:
             zg, wg, Tg, q = self._shifted_guess(self._resume or self._last, z0, end)
-            if st.shift_multipliers and self._resume is None:
-                for solver in self._solvers.values():
-                    solver.shift_warm(q)
+            if self._resume is None:
+                self._sync_multipliers(self._last)
+                if st.shift_multipliers:
+                    for solver in self._solvers.values():
+                        solver.shift_warm(q)
             if st.start_unmeasured == "plan":
                 z0 = z0.copy()
                 z0[[V, FYR, FYFR, FYFL]] = zg[0, [V, FYR, FYFR, FYFL]]
@@ -693,6 +695,24 @@ class DockingOcp:
                         else f"; then {other}: {alt.status.value}: {alt.reason}")
         return keep
 
+    def _sync_multipliers(self, last: DockingPlan) -> None:
+        """Before a warm re-plan from ``last``: every interface solver starts from the
+        multipliers of ``last`` (the solver that found it exports them, the others import
+        them: a warm interior-point re-plan after a cold IPOPT plan, an IPOPT fallback after
+        interior-point re-plans), or from none when no solver of this program found it
+        (multipliers of an older plan are dropped, not used)."""
+        owner = next((m for m, p in self._mult_plan.items()
+                      if p is last and m in self._solvers), None)
+        mult = self._solvers[owner].export_multipliers() if owner is not None else None
+        for method, solver in self._solvers.items():
+            if self._mult_plan.get(method) is last:
+                continue
+            if mult is None:
+                solver.warm = None
+            else:
+                solver.import_multipliers(*mult)
+                self._mult_plan[method] = last
+
     def _warm_fallback(self, plan: DockingPlan, opts: SolveOptions, req: _Request,
                        x0: np.ndarray) -> DockingPlan:
         """A warm re-plan of the interior point that failed (not stopped by its time limit,
@@ -707,9 +727,6 @@ class DockingOcp:
         if (opts.method != "ipm" or plan.status is PlanStatus.TIME_LIMIT or left_it <= 0
                 or (left_t is not None and left_t <= 0.0)):
             return plan
-        ipopt = self.interface_solver("ipopt_exact")
-        if self._mult_plan.get("ipopt_exact") is not self._last:
-            ipopt.warm = None  # its multipliers belong to an older plan: from the guess only
         alt = self._solve_interface(replace(opts, method="ipopt_exact", max_iter=left_it,
                                             time_limit=left_t), req, x0, None)
         alt.fallback_status, alt.fallback_solver_status = plan.status, plan.solver_status

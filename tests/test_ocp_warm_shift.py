@@ -53,3 +53,28 @@ def test_solvers_shift_their_multipliers_and_keep_them_positive(ocp):
     ipopt.shift_warm(q)
     np.testing.assert_allclose(ipopt.warm[0], ocp.nlp.shift_x(lam_x, q))
     np.testing.assert_allclose(ipopt.warm[1], ocp.nlp.shift_g(lam_g, q))
+
+
+def test_interior_point_warm_starts_from_the_cold_ipopt_plans_multipliers(spec):
+    """The default paths: a cold IPOPT plan, then warm interior-point re-plans; the interior
+    point starts from IPOPT's multipliers of that plan (not from an older plan's)."""
+    ocp = DockingOcp(spec, OcpSettings(knots=20, cold_method="ipopt_exact", warm_method="ipm",
+                                       shift_multipliers=False))
+    ipm, ipopt = ocp.interface_solver("ipm"), ocp.interface_solver("ipopt_exact")
+    other = ocp.solve([0.0, 0.0, -0.2, 0.0], Pose2(4.8, -0.7, -0.2), warm_start=False)
+    ocp.solve(other.states_at(np.array([0.1]), ocp.params)[0], Pose2(4.8, -0.7, -0.2))
+    stale = ipm.export_multipliers()  # the interior point's, of an unrelated problem
+    assert stale is not None
+    plan = ocp.solve([0.0, 0.0, 0.1, 0.3], Pose2(5.5, 0.5, 0.05), warm_start=False)
+    assert plan.success and plan.solver == "ipopt_exact"
+    lam_x, lam_g = ipopt.export_multipliers()
+    ocp._sync_multipliers(plan)
+    got_x, got_g = ipm.export_multipliers()
+    np.testing.assert_array_equal(got_g, lam_g)
+    free = ipm._last_free[ipm._last_free < ocp.nlp.n]
+    np.testing.assert_allclose(got_x[free], lam_x[free], rtol=0, atol=1e-15)
+    assert not np.allclose(got_g, stale[1])
+    # the IPOPT multipliers split into the interior point's bound multipliers, >= 0
+    assert np.all(ipm.warm.zl >= 0) and np.all(ipm.warm.zu >= 0)
+    warm = ocp.solve(plan.states_at(np.array([0.1]), ocp.params)[0], Pose2(5.51, 0.5, 0.05))
+    assert warm.success and warm.solver == "ipm" and warm.iterations <= 12
