@@ -10,24 +10,32 @@ Scene tree (paths are stable: the browser test looks for them):
   O = W at the start) against ``/perception/true`` (red), both as pocket-axis markers;
 * ``/plan/<id>`` -- the rear-wheel path of each plan while it is the current one (green);
 * ``/path`` -- the driven rear-wheel path (black);
-* ``/target`` -- the target pallet's marker (a green halo around it and a pin above it: the
-  other pallets have none); ``/contact`` -- a red ball and pole where a contact ended the run;
-* ``/forklift/phase/<phase>`` -- a lamp above the mast, one colour per controller phase.
+* ``/target`` -- the target pallet's marker (a green halo around it, a pin and a "TARGET"
+  sign above it: the other pallets have none); ``/contact`` -- a red ball and pole where a
+  contact ended the run;
+* ``/forklift/phase/<phase>`` -- a lamp and a sign with the phase's name above the mast, one
+  colour per controller phase, only the current one shown;
+* ``/Cameras/default/rotated/<object>/rlpf/readout`` -- the readout fixed in the view.
 
-The readout (time, phase, plan T and J, errors, target, contact) is text in the page:
+The readout (time, phase, plan T and J, last re-plan, errors to the target, target,
+contact) is text in the page. Drake's Meshcat has no text element (``SetObject`` takes
+shapes, meshes and point clouds, ``SetProperty`` numbers and booleans; Drake issue 16486
+suggests read-only controls for the simulation clock, issue 20884 asks for text textures),
+so it is shown three ways:
 
 * live, as read-only lines in Meshcat's control panel (:class:`PageReadout`: buttons whose
-  names are the text -- Drake's Meshcat has no text element: ``SetObject`` takes shapes and
-  meshes, ``SetProperty`` numbers and booleans; Drake issue 16486 suggests read-only
-  controls for the simulation clock; issue 20884: no text textures from C++);
+  names are the text: in the page's DOM, what the browser test reads), at 5 Hz;
+* live, fixed at the top of the view (:class:`CameraHud`: an OBJ quad with the text drawn by
+  OpenCV as its texture, under the camera's node so that meshcat.js makes it a child of the
+  camera), at 2 Hz: seen without opening the panel; the signs are such textures too;
 * in the replay, as an HTML overlay that :meth:`MeshcatVisualizer.save_html` adds to the
   page: Meshcat's recording holds transforms and properties only (no objects, no controls:
-  ``StaticHtml`` drops them), so the readout rows are kept with their times and shown for
-  the animation's time.
+  ``StaticHtml`` drops them), so the readout rows are kept with their times and the
+  overlay shows the row of the animation's time.
 
 Transforms and visibilities are recorded (``start_recording``/``finish_recording``) so that
-:meth:`save_html` writes a self-contained replay (``Meshcat.StaticHtml``); the phase lamp,
-the plans, the scans and the contact marker appear at their times in it.
+:meth:`save_html` writes a self-contained replay (``Meshcat.StaticHtml``); the phase lamps
+and signs, the plans, the scans and the contact marker appear at their times in it.
 """
 
 from __future__ import annotations
