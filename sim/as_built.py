@@ -36,6 +36,29 @@ def as_built_pallet(rng: np.random.Generator, name: str, X_WP: Pose2,
     return PalletInstance(name, X_WP, built)
 
 
+# the family whose pallets a drawing stands for: a world pallet named by the drawing is built
+# from it (EN 13698-1's tolerances and wear), while the finder keeps the drawing
+DRAWING_FAMILY = {"epal-800": "epal1-800", "epal-1200": "epal1-1200"}
+
+
+def as_built_world(scene: Scene, rng: np.random.Generator, worn: bool = True) -> Scene:
+    """The scene with every pallet of a drawing in ``DRAWING_FAMILY`` replaced by one built
+    from its family (same name and pose: the finder still assumes the drawing; the world's
+    pallet is a different object, within the standard's tolerances and, ``worn``, damaged).
+    Other pallets (drawings without a family, pallets already built) are kept."""
+    from dataclasses import replace
+
+    pals = []
+    for p in scene.pallets:
+        fam = DRAWING_FAMILY.get(p.model_name) if p.built is None else None
+        if fam is None:
+            pals.append(p)
+            continue
+        _, built = find_family_face(fam).sample(rng, worn=worn)
+        pals.append(PalletInstance(p.model_name, p.X_WP, built))
+    return replace(scene, pallets=pals)
+
+
 def _choose(rng: np.random.Generator, p: dict) -> str:
     if "model" in p:
         return str(p["model"])

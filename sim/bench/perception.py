@@ -183,10 +183,18 @@ def detection(sensor: str, n: int, seed: int) -> dict:
             else:
                 counts["false positive: no pallet there"] += 1
         counts["pallets found"] += len(found)
+        coarse = set()  # pallets reported coarse only (a pallet, not yet a pose to fork from)
+        for det in res.coarse:
+            ok = [i for i, X in faces if np.hypot(det.X_LP.x - X.x, det.X_LP.y - X.y) < 0.10]
+            if ok and ok[0] not in found:
+                coarse.add(ok[0])
+            elif not ok:
+                counts["coarse with no pallet within 10 cm"] += 1
+        counts["pallets found coarse only"] += len(coarse)
         for i in range(len(sc.pallets)):
             counts["pallets"] += 1
             by_class[sc.tags[0]] += 1
-            if i in found:
+            if i in found or i in coarse:
                 continue
             X = sc.X_LP(i)
             view = abs(float(wrap_angle(X.yaw - np.arctan2(X.y, X.x))))

@@ -3,6 +3,10 @@
 Distances are from the fork tips to the pallet's entry face along the truck's start heading.
 For a catalogue scene (laser at the origin of W looking along +x, the pallet ahead) the truck
 is placed so that its laser, mounted at X_VL, sits ``back`` m behind the scene's laser pose.
+
+The world's EPALs are built (``sim.as_built.as_built_world``: EN 13698-1's tolerances and wear,
+seeded by the scenario's seed) while the finder assumes the drawing: the closed loop never sees
+the finder's own model object.
 """
 
 from __future__ import annotations
@@ -13,10 +17,12 @@ import numpy as np
 
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
+from sim.as_built import as_built_world
 from sim.scenarios import WALL, build_scenario
 from sim.world import PalletInstance, Scene, box, cylinder
 
 DEFAULT_SCENARIO = "single-pallet-angled"
+AS_BUILT_SEED = 0xB11  # the world's pallets as built: rng([seed, AS_BUILT_SEED])
 DEG = np.pi / 180
 
 
@@ -74,7 +80,8 @@ def from_catalogue(name: str, seed: int, spec: VehicleSpec, X_VL: Pose2, back: f
                    ) -> DockingScenario:
     """A catalogue scene with the truck ``back`` m behind the scene's laser pose and a prior
     pallet estimate off by ``prior_error`` (x m, y m, yaw rad, in P)."""
-    scene = build_scenario(name, seed)
+    scene = as_built_world(build_scenario(name, seed),
+                           np.random.default_rng([seed, AS_BUILT_SEED]))
     X_WL = scene.X_WL @ Pose2(-back, 0.0, 0.0)
     X_WV0 = X_WL @ X_VL.inverse()
     if not scene.pallets:
@@ -124,8 +131,9 @@ def random_docking_scenario(seed: int, spec: VehicleSpec, *, distance=(3.0, 6.0)
     r = prior_pos * np.sqrt(float(rng.uniform(0, 1)))
     dyaw = float(rng.uniform(-prior_yaw_deg, prior_yaw_deg)) * DEG
     prior = Pose2(X_WP.x + r * np.cos(ang), X_WP.y + r * np.sin(ang), X_WP.yaw + dyaw)
-    scene = Scene(f"docking-random:{seed}", [pal], obs, X_WL=Pose2(), seed=seed,
-                  tags=["docking"])
+    scene = as_built_world(Scene(f"docking-random:{seed}", [pal], obs, X_WL=Pose2(),
+                                 seed=seed, tags=["docking"]),
+                           np.random.default_rng([seed, AS_BUILT_SEED]))
     return DockingScenario(scene, X_WV0, prior, 0.0, 0,
                            f"random docking {seed}: d {d:.2f} m, y {y:+.2f} m, "
                            f"yaw {np.degrees(yaw):+.1f} deg")
@@ -187,8 +195,9 @@ def bench_scenario(seed: int, spec: VehicleSpec) -> DockingScenario:
     obs.append(box("wall", wall_x, 0.0, 0.0, 0.2, 12.0, 2.5, color=WALL, label="back wall"))
     err = rng.uniform(-1.0, 1.0, size=3) * np.array([0.07, 0.07, 3.0 * DEG])
     prior = X_WT @ Pose2(*err)
-    scene = Scene(f"docking-{cls}:{seed}", pals, obs, X_WL=Pose2(), seed=seed,
-                  tags=["docking", cls])
+    scene = as_built_world(Scene(f"docking-{cls}:{seed}", pals, obs, X_WL=Pose2(), seed=seed,
+                                 tags=["docking", cls]),
+                           np.random.default_rng([seed, AS_BUILT_SEED]))
     return DockingScenario(scene, Pose2(0.0, 0.0, 0.0), prior, 0.0, 0,
                            f"{cls} {seed}: target {d:.2f} m ahead, y {X_WT.y:+.2f} m, yaw "
                            f"{np.degrees(X_WT.yaw):+.1f} deg, {len(pals)} pallet(s)",
