@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from models.frames import Pose2
 from models.scanner import load_scanner
 from rlpf.laserscan import LaserScan
 from sim.cli import main
@@ -37,6 +38,9 @@ def sim_scans(n: int = 2) -> list[LaserScan]:
     """Simulated scans of a pallet as a driver would log them: float32 ranges, epoch
     stamps (ns kept in meta), frame 'laser_front'."""
     sc = build_scenario("single-pallet-angled", seed=0)
+    # seen from 2.3 m nearer than the scene's laser: at 1.7 m the S300 gives a pose precise
+    # enough to fork from (a detection, not a coarse pallet)
+    sc.X_WL = sc.X_WL @ Pose2(2.3, 0.0, 0.0)
     rng = np.random.default_rng(5)
     f32 = [float(np.float32(v)) for v in (SPEC.angle_min, SPEC.angle_increment,
                                           SPEC.range_min, SPEC.range_max, SPEC.scan_period)]
