@@ -99,6 +99,9 @@ class Candidate:
     fit: FitResult | None = field(default=None, repr=False)
     pcp_result: PcpResult | None = field(default=None, repr=False)
     camera: dict | None = None  # the camera consensus, when one was asked
+    pose_doubt: bool = False  # ambiguous because the pose may be shifted along the face (a
+    #   face running past the model's end, a row-shifted rival): a camera that confirms the
+    #   pallet cannot settle a shift of a few cm (its proximity gate is ~3 cm at 3 m)
 
     def to_dict(self) -> dict:
         X = self.X_LP or self.X_LP_init
@@ -638,6 +641,7 @@ class PalletFinder:
         rival = next((f for f in fits[1:] if f[0] < best[0] + cfg.rival_cost_margin and np.hypot(
             f[1].X_LP.x - X.x, f[1].X_LP.y - X.y) > cfg.duplicate_distance / 2), None)
         if rival is not None and c.status == ACCEPTED:
+            c.pose_doubt = True
             c.status, c.reason = AMBIGUOUS, (
                 f"a row-shifted rival at ({rival[1].X_LP.x:.3f}, {rival[1].X_LP.y:.3f}) with "
                 f"other block sizes explains the scan nearly as well (cost {rival[0]:.3f} vs "
@@ -648,6 +652,7 @@ class PalletFinder:
         """Covariance (design marginalized), PCP, pocket conflicts, grazed boards, approach
         corridor and the gates of a fitted candidate: its fields and status."""
         cfg = self.config
+        c.pose_doubt = False  # judged afresh for this fit
         space = self.spaces[c.pallet]
         segs = space.segments(design)
         cov = fit.covariance
@@ -688,6 +693,7 @@ class PalletFinder:
                 f"{n_boards} scan points where only a grazed bottom board (a low scan plane) "
                 "or blocks deeper than a pallet's explain them; needs the camera consensus")
         if c.status == ACCEPTED and overrun >= cfg.face_overrun_points:
+            c.pose_doubt = True
             c.status, c.reason = AMBIGUOUS, (
                 f"{overrun} scan point(s) on the entry-face line beyond its end: the face is "
                 "longer than the model or the pose is shifted along it; needs the camera "
@@ -873,6 +879,9 @@ class PalletFinder:
         c.camera = res.to_dict()
         c.status = ACCEPTED if res.accepted else REJECTED
         c.reason += f"; camera: {res.reason}"
+        if c.status == ACCEPTED and c.pose_doubt:  # a pallet, but not its pose
+            c.status = COARSE
+            c.reason += "; the pose along the face stays in doubt: coarse"
 
     def _points_of(self, c: Candidate, points: np.ndarray) -> np.ndarray:
         """Points that belong to a fitted pallet: near its block outlines or inside it."""

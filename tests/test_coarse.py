@@ -114,3 +114,28 @@ def test_as_built_bench_accounts_for_every_eligible_pallet(capsys):
         assert n > 0 and got + sum(r["misses"].values()) == n
     assert out["with_camera"]["rate_with_coarse"] >= out["rate_with_coarse"]
     assert "laser and camera" in capsys.readouterr().out
+
+
+def test_camera_confirming_a_pose_in_doubt_gives_a_coarse_pallet():
+    """As-built scene 273 (a 1200 x 800 pallet at 3.1 m, the log profile): the fit runs 33 mm
+    along the face, the face overruns the model's end and the candidate is ambiguous; the
+    camera confirms a pallet 4 px from the laser pose (inside its 6 px gate, about 3.5 cm
+    there). A pallet is there, but not at a pose to fork from: coarse, not a detection."""
+    from models.camera import load_camera
+    from sim.bench.perception import AS_BUILT_FINDER
+    from sim.camera import CameraRenderer
+    from sim.scenarios import random_scenario
+
+    spec = load_scanner("warehouse-log-0.25deg")
+    sc = random_scenario(273, classes=["as-built"], lighting=["normal"])
+    scan = LaserScan.from_spec(spec, sc.scan(spec, np.random.default_rng([273, 11]))[0])
+    finder = PalletFinder(list(AS_BUILT_FINDER), spec)
+    X = sc.X_LP(0)
+    near = [c for c in finder.find(scan).candidates if c.X_LP is not None
+            and np.hypot(c.X_LP.x - X.x, c.X_LP.y - X.y) < 0.1 and c.status == "ambiguous"]
+    assert near and near[0].pose_doubt
+    cam = load_camera("default-640x480")
+    res = finder.find(scan, CameraRenderer(cam, shadows=False).render(sc), cam)
+    assert not [d for d in res.detections if np.hypot(d.X_LP.x - X.x, d.X_LP.y - X.y) < 0.1]
+    got = [d for d in res.coarse if np.hypot(d.X_LP.x - X.x, d.X_LP.y - X.y) < 0.1]
+    assert got and "camera confirms" in got[0].reason and "in doubt" in got[0].reason
