@@ -70,6 +70,7 @@ def _moved(plan: DockingPlan, ocp: DockingOcp, rng: np.random.Generator,
 
 PEER = "ipopt_exact"
 SOLVERS = ("ipm", PEER)
+ROWS = (*SOLVERS, "default")  # the solvers alone, and the default paths (OcpSettings())
 KINDS = ("cold", "warm", "chain")
 
 
@@ -79,72 +80,63 @@ def _equal_optimum(a: DockingPlan, b: DockingPlan) -> bool:
 
 
 def _speed_at(spec, n: int, n_problems: int, seed: int, tip: float) -> dict:
-    """Cold solves, warm re-solves and the next warm re-solve of both solvers, interleaved
-    problem by problem; each solver warm-starts from its own plans."""
+    """Cold solves, warm re-solves and the next warm re-solve of both solvers and of the
+    default paths (OcpSettings' defaults: cold IPOPT then the interior point as the
+    alternate, warm the interior point then IPOPT warm as its fallback; no SNOPT),
+    interleaved problem by problem; each warm-starts from its own plans."""
     ocps = {s: DockingOcp(spec, OcpSettings(knots=n, cold_method=s, warm_method=s,
-                                            cold_alternate=False)) for s in SOLVERS}
-    opts = SolveOptions(fallback=False, time_limit=None)
+                                            cold_alternate=False, warm_fallback=False))
+            for s in SOLVERS}
+    ocps["default"] = DockingOcp(spec, OcpSettings(knots=n))
+    opts = {s: SolveOptions(fallback=False, time_limit=None, alternate=s == "default")
+            for s in ROWS}
     for o in ocps.values():  # built before the timing (IPOPT's instances, the finer twins)
         o.prepare()
-    rec = {(k, s): {"cpu": [], "wall": [], "it": [], "ev": [], "lin": [], "fail": 0}
-           for k in KINDS for s in (*SOLVERS, "default")}
-    statuses: dict[str, dict[str, int]] = {s: {} for s in (*SOLVERS, "default")}
-    equal = {k: [0, 0] for k in KINDS}  # equal optima, both succeeded
-    fails: dict[str, list] = {s: [] for s in SOLVERS}
+    res = {"records": {f"{k}/{s}": {"cpu": [], "wall": [], "it": [], "ev": [], "lin": [],
+                                    "fail": 0} for k in KINDS for s in ROWS},
+           "equal_optimum": {k: [0, 0] for k in KINDS},  # equal optima, both succeeded
+           "cold_failures": {s: [] for s in ROWS},
+           "cold_statuses": {s: {} for s in ROWS},
+           "warm_fallbacks": {k: {} for k in KINDS[1:]}}
     prng = np.random.default_rng(seed)
     t_bench = time.perf_counter()
-
-    fallbacks: dict[str, dict[str, int]] = {k: {} for k in KINDS[1:]}
-
-    def keep(kind: str, s: str, plan: DockingPlan) -> None:
-        """A plan in its row; a warm plan of the interior point also in the default row (the
-        interior point, then IPOPT warm when it fails), and as a failure of the interior
-        point's row when it fell back (the typed outcome counted)."""
-        if s == "ipm" and kind != "cold":
-            _keep_plan(rec[(kind, "default")], plan)
-            if plan.fallback_status is not None:
-                rec[(kind, s)]["fail"] += 1
-                st = f"{plan.fallback_status.value}/{plan.fallback_solver_status}"
-                fallbacks[kind][st] = fallbacks[kind].get(st, 0) + 1
-                return
-        _keep_plan(rec[(kind, s)], plan)
-
     for i in range(n_problems):
         st, pal = _random_problem(prng, tip)
-        moves = np.random.default_rng([seed, i])
         plans = {}
-        for s in SOLVERS:
-            plans[s] = ocps[s].solve(st, pal, warm_start=False, options=opts)
-            keep("cold", s, plans[s])
-            if not plans[s].success:
-                fails[s].append({"problem": i, "start": st.tolist(), "pallet": pal.as_dict(),
-                                 "status": plans[s].status.value,
-                                 "reason": plans[s].reason[:300]})
-        _count_equal(equal["cold"], plans)
-        _keep_default(rec[("cold", "default")], plans)
-        dflt = plans[MEASURED_COLD_METHOD]
-        if not dflt.success:
-            dflt = next(p for s, p in plans.items() if s != MEASURED_COLD_METHOD)
-        for s, p in ((*plans.items(), ("default", dflt))):
-            statuses[s][p.status.value] = statuses[s].get(p.status.value, 0) + 1
-        ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
-        if not ref.success:
-            continue
-        z1, pal1 = _moved(ref, ocps["ipm"], moves)
-        for kind in ("warm", "chain"):
-            for s in SOLVERS:
-                ocps[s]._last = plans[s] if plans[s].success else ref
-                plans[s] = ocps[s].solve(z1, pal1, warm_start=True, options=opts)
-                keep(kind, s, plans[s])
-            _count_equal(equal[kind], plans)
-            ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
-            if not ref.success:
-                break
-            z1, pal1 = _moved(ref, ocps["ipm"], moves)
+        for s in ROWS:
+            plans[s] = p = ocps[s].solve(st, pal, warm_start=False, options=opts[s])
+            _keep_plan(res["records"][f"cold/{s}"], p)
+            res["cold_statuses"][s][p.status.value] = (
+                res["cold_statuses"][s].get(p.status.value, 0) + 1)
+            if not p.success:
+                res["cold_failures"][s].append(
+                    {"problem": i, "start": st.tolist(), "pallet": pal.as_dict(),
+                     "status": p.status.value, "reason": p.reason[:300]})
+        _count_equal(res["equal_optimum"]["cold"], plans)
+        _warm_chain(ocps, opts, plans, res, np.random.default_rng([seed, i]))
     print(f"  (N = {n}: {time.perf_counter() - t_bench:.1f} s)", flush=True)
-    return {"records": {f"{k}/{s}": v for (k, s), v in rec.items()},
-            "equal_optimum": equal, "cold_failures": fails, "cold_statuses": statuses,
-            "warm_fallbacks": fallbacks}
+    return res
+
+
+def _warm_chain(ocps: dict, opts: dict, plans: dict, res: dict, moves) -> None:
+    """The warm re-solve and the next (chain) of every row after the cold plans, from the
+    interior point's plan moved 0.1 s along (or the peer's when it failed); the default
+    path's fallbacks to IPOPT counted by the interior point's typed outcome."""
+    ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
+    for kind in ("warm", "chain"):
+        if not ref.success:
+            return
+        z1, pal1 = _moved(ref, ocps["ipm"], moves)
+        for s in ROWS:
+            ocps[s]._last = plans[s] if plans[s].success else ref
+            plans[s] = p = ocps[s].solve(z1, pal1, warm_start=True, options=opts[s])
+            _keep_plan(res["records"][f"{kind}/{s}"], p)
+            if p.fallback_status is not None:
+                fb = res["warm_fallbacks"][kind]
+                key = f"{p.fallback_status.value}/{p.fallback_solver_status}"
+                fb[key] = fb.get(key, 0) + 1
+        _count_equal(res["equal_optimum"][kind], plans)
+        ref = plans["ipm"] if plans["ipm"].success else plans[PEER]
 
 
 def _keep_plan(r: dict, plan: DockingPlan) -> None:
@@ -156,28 +148,6 @@ def _keep_plan(r: dict, plan: DockingPlan) -> None:
     r["it"].append(float(plan.iterations or 0))
     r["ev"].append(plan.python_time)
     r["lin"].append(plan.linalg_time)
-
-
-def _keep_default(r: dict, plans: dict) -> None:
-    """The measured default cold path from the solvers' own results: the default method's
-    plan, or after its failure the other's (the alternate runs the same attempts), times
-    summed."""
-    first = plans[MEASURED_COLD_METHOD]
-    other = next(p for s, p in plans.items() if s != MEASURED_COLD_METHOD)
-    if first.success:
-        plan, cpu, wall = first, first.cpu_time, first.solve_time
-    elif other.success:
-        plan, cpu, wall = (other, first.cpu_time + other.cpu_time,
-                           first.solve_time + other.solve_time)
-    else:
-        r["fail"] += 1
-        return
-    r["cpu"].append(cpu)
-    r["wall"].append(wall)
-    r["it"].append(float((first.iterations or 0) + (0 if plan is first else
-                                                     other.iterations or 0)))
-    r["ev"].append(float("nan"))
-    r["lin"].append(float("nan"))
 
 
 def _count_equal(acc: list, plans: dict) -> None:
@@ -299,10 +269,11 @@ def _speed(spec, report: dict, quick: bool, seed: int) -> None:
           "  the same equations: docking/casadi_ipopt.py). Same problems, guesses (cold: the\n"
           "  kinematic guesses at 100/50/30 % speed in turn, an inaccurate plan refined on 2N,\n"
           "  then 4N; still inaccurate: cold on 2N), warm chains, checks; no fallback.\n"
-          f"  default (cold): the measured default path, {MEASURED_COLD_METHOD} then the other\n"
-          "  solver when it fails (times summed), no SNOPT; default (warm, chain): ipm, then\n"
-          "  IPOPT warm when ipm fails (OcpSettings.warm_fallback; counted as an ipm failure\n"
-          "  in the ipm row). ratio = ipm (or default) / peer,\n"
+          "  default: a third program with OcpSettings' defaults on the same problems: cold\n"
+          f"  {MEASURED_COLD_METHOD} then the other solver when it fails, no SNOPT; warm\n"
+          f"  {MEASURED_WARM_METHOD} from its own plans (after a cold IPOPT plan from IPOPT's\n"
+          "  multipliers), then IPOPT warm when it fails within the call's iteration budget\n"
+          "  (ipm and ipopt_exact rows: that solver alone). ratio = ipm (or default) / peer,\n"
           "  medians; equal opt = both succeeded and |J_a - J_b| <= 1e-4 (1 + |J|); failures =\n"
           "  not a checked plan (statuses in the JSON). CPU =\n"
           "  this process's CPU time, up to the checked plan. Machine load during the run: "
