@@ -138,3 +138,26 @@ def test_cli_scan_and_scenario(tmp_path, capsys):
     assert main(["scenario", "show", "fallen-object", "--seed", "2"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["pallets"] and shown["name"] == "fallen-object"
+
+
+def test_docking_worlds_are_built_not_the_finders_drawing():
+    """Every docking scenario's EPALs are built from the epal1 family (the finder keeps the
+    drawing's name): a different object, off the drawing by the standard's tolerances, and the
+    same for the same seed."""
+    from models.pallet import load_pallet
+    from models.vehicle import load_vehicle
+    from sim.closed_loop.laser import default_X_VL
+    from sim.closed_loop.scenario import bench_scenario, from_catalogue
+
+    spec = load_vehicle("reference-forklift")
+    drawing = load_pallet("epal-800")
+    for make in (lambda s: from_catalogue("single-pallet", s, spec, default_X_VL(spec)),
+                 lambda s: bench_scenario(s, spec), lambda s: bench_scenario(s + 1, spec)):
+        a, b = make(3), make(3)
+        for p, q in zip(a.scene.pallets, b.scene.pallets, strict=True):
+            assert p.model_name == "epal-800" and p.built is not None
+            assert p.built["family"] == "epal1" and p.built == q.built
+            m = p.model
+            assert m is not drawing and m.raw["blocks"] != drawing.raw["blocks"]
+            assert abs(m.length - drawing.length) < 0.005 and abs(m.width - drawing.width) < 0.005
+        assert make(4).scene.pallets[0].built != a.scene.pallets[0].built
