@@ -151,6 +151,65 @@ def cramer_rao(sensor: str, n: int, seed: int) -> dict:
             "ratio": ratio.tolist()}
 
 
+def _miss_cause(sc: Scene, i: int, res, spec) -> str:
+    """Why true pallet i of a nominal scene was not found (bench ``detection``)."""
+    X = sc.X_LP(i)
+    view = abs(float(wrap_angle(X.yaw - np.arctan2(X.y, X.x))))
+    near = [c for c in res.candidates if c.X_LP is not None and np.hypot(
+        c.X_LP.x - X.x, c.X_LP.y - X.y) < 0.15]
+    if visibility(sc, i, spec) < 0.8:
+        return "occluded (< 80% of its beams reach it): preventive miss"
+    if near and near[0].status == AMBIGUOUS:
+        return ("ambiguous: needs the camera (head-on, no depth evidence)"
+                if "behind the entry face" in near[0].reason else
+                "ambiguous: PCP 80-90%, needs the camera")
+    if near:
+        return "rejected: " + near[0].reason.split(":")[0].split("(")[0].split("%")[0]
+    if view > np.radians(40):
+        return "face too oblique"
+    return "no candidate from Hough/template"
+
+
+def _disturber_statuses(sc: Scene, res, faces) -> Counter:
+    """Statuses of the candidates on disturber clusters that reach PCP 80 % (none may be
+    accepted), away from every true face."""
+    out = Counter()
+    for o in sc.obstacles:
+        if o.kind != "disturber":
+            continue
+        c_L = sc.X_WL.inverse() @ np.mean([q.X_WS.translation() for q in o.solids], axis=0)
+        for c in res.candidates:
+            if c.X_LP is not None and c.pcp is not None and c.pcp >= 0.8 and np.hypot(
+                    *(c.X_LP.translation() - c_L)) < 0.6 and not any(
+                    np.hypot(c.X_LP.x - X.x, c.X_LP.y - X.y) < 0.3 for _, X in faces):
+                out[c.status] += 1
+    return out
+
+
+def _score_detections(dets, faces, counts: Counter, outliers: list) -> set:
+    """Count a nominal scene's detections: correct (within 10 cm / 2 deg of a true face), a
+    true pallet's pose outlier, or no pallet there. Returns the true pallets found."""
+    found = set()
+    for det in dets:
+        ok = [i for i, X in faces if np.hypot(det.X_LP.x - X.x, det.X_LP.y - X.y)
+              < 0.10 and abs(float(wrap_angle(det.X_LP.yaw - X.yaw))) < np.radians(2)]
+        if ok:
+            found.add(ok[0])
+            counts["correct detections"] += 1
+            continue
+        near = [(np.hypot(det.X_LP.x - X.x, det.X_LP.y - X.y),
+                 abs(float(wrap_angle(det.X_LP.yaw - X.yaw)))) for _, X in faces]
+        d, a = min(near) if near else (np.inf, np.inf)
+        if d < 0.3:
+            counts["false positive: true pallet, pose error > 10 cm or 2 deg"] += 1
+            outliers.append((1e3 * d, np.degrees(a),
+                             1e3 * float(np.sqrt(det.covariance[0, 0])),
+                             np.degrees(float(np.sqrt(det.covariance[2, 2])))))
+        else:
+            counts["false positive: no pallet there"] += 1
+    return found
+
+
 def detection(sensor: str, n: int, seed: int) -> dict:
     spec = load_scanner(sensor)
     finder = PalletFinder(["epal-800", "epal-1200", "gma-48x40-40"], spec)
@@ -164,24 +223,7 @@ def detection(sensor: str, n: int, seed: int) -> dict:
         r, _ = sc.scan(spec, np.random.default_rng([seed, k]))
         res = finder.find(LaserScan.from_spec(spec, r))
         faces = [(i, X) for i in range(len(sc.pallets)) for X in face_poses(sc, i)]
-        found = set()
-        for det in res.detections:
-            ok = [i for i, X in faces if np.hypot(det.X_LP.x - X.x, det.X_LP.y - X.y)
-                  < 0.10 and abs(float(wrap_angle(det.X_LP.yaw - X.yaw))) < np.radians(2)]
-            if ok:
-                found.add(ok[0])
-                counts["correct detections"] += 1
-                continue
-            near = [(np.hypot(det.X_LP.x - X.x, det.X_LP.y - X.y),
-                     abs(float(wrap_angle(det.X_LP.yaw - X.yaw)))) for _, X in faces]
-            d, a = min(near) if near else (np.inf, np.inf)
-            if d < 0.3:
-                counts["false positive: true pallet, pose error > 10 cm or 2 deg"] += 1
-                outliers.append((1e3 * d, np.degrees(a),
-                                 1e3 * float(np.sqrt(det.covariance[0, 0])),
-                                 np.degrees(float(np.sqrt(det.covariance[2, 2])))))
-            else:
-                counts["false positive: no pallet there"] += 1
+        found = _score_detections(res.detections, faces, counts, outliers)
         counts["pallets found"] += len(found)
         coarse = set()  # pallets reported coarse only (a pallet, not yet a pose to fork from)
         for det in res.coarse:
@@ -196,37 +238,10 @@ def detection(sensor: str, n: int, seed: int) -> dict:
             by_class[sc.tags[0]] += 1
             if i in found or i in coarse:
                 continue
-            X = sc.X_LP(i)
-            view = abs(float(wrap_angle(X.yaw - np.arctan2(X.y, X.x))))
-            vis = visibility(sc, i, spec)
-            near = [c for c in res.candidates if c.X_LP is not None and np.hypot(
-                c.X_LP.x - X.x, c.X_LP.y - X.y) < 0.15]
-            if vis < 0.8:
-                cause = "occluded (< 80% of its beams reach it): preventive miss"
-            elif near and near[0].status == AMBIGUOUS:
-                cause = ("ambiguous: needs the camera (head-on, no depth evidence)"
-                         if "behind the entry face" in near[0].reason else
-                         "ambiguous: PCP 80-90%, needs the camera")
-            elif near:
-                cause = "rejected: " + near[0].reason.split(":")[0].split("(")[0].split("%")[0]
-            elif view > np.radians(40):
-                cause = "face too oblique"
-            else:
-                cause = "no candidate from Hough/template"
+            cause = _miss_cause(sc, i, res, spec)
             counts["missed"] += 1
             miss_causes[cause] += 1
-        # disturber clusters: every candidate on one that reaches 80% must not be accepted
-        for o in sc.obstacles:
-            if o.kind != "disturber":
-                continue
-            cen = np.mean([s.X_WS.translation() for s in o.solids], axis=0)
-            c_L = sc.X_WL.inverse() @ cen
-            for c in res.candidates:
-                if c.X_LP is not None and c.pcp is not None and c.pcp >= 0.8 and np.hypot(
-                        *(c.X_LP.translation() - c_L)) < 0.6:
-                    if not any(np.hypot(c.X_LP.x - X.x, c.X_LP.y - X.y) < 0.3
-                               for _, X in faces):
-                        disturber[c.status] += 1
+        disturber.update(_disturber_statuses(sc, res, faces))
     rows = [[k, v] for k, v in counts.items()]
     table(f"Detection with the laser alone, {spec.name}, {n} random scenarios "
           f"({dict(by_class)})", ["", "count"], rows,
