@@ -147,6 +147,7 @@ class InteriorPointSolver:
         ns = len(self.ineq)
         self.jrows = np.concatenate([nlp.jac_rows, self.ineq])
         self.jcols = np.concatenate([nlp.jac_cols, n + np.arange(ns)])
+        self._minus_ones = -np.ones(ns)  # d(g_in - s)/ds
         self._stage_lists()
         self.warm: _Warm | None = None
         self.last_outcome: NlpOutcome | None = None
@@ -238,7 +239,7 @@ class InteriorPointSolver:
         cv[self.ineq] -= v[n:]
         if not jac:
             return cv, None, None
-        return cv, np.r_[vals, -np.ones(len(self.ineq))], ev
+        return cv, np.concatenate([vals, self._minus_ones]), ev
 
     def _objective(self, prob: _Problem, v: np.ndarray) -> float:
         x = v[:self.n]
@@ -447,8 +448,8 @@ class InteriorPointSolver:
         viol = float(np.max(np.abs(it_.cv)))
         s_d = max(S_MAX, (np.sum(np.abs(it_.y)) + np.sum(it_.zl) + np.sum(it_.zu))
                   / (self.m + 2 * pat.nf)) / S_MAX
-        comp = np.max(np.r_[np.where(prob.hasl, sl * it_.zl, 0.0),
-                            np.where(prob.hasu, su * it_.zu, 0.0)])
+        comp = np.max(np.concatenate([np.where(prob.hasl, sl * it_.zl, 0.0),
+                                      np.where(prob.hasu, su * it_.zu, 0.0)]))
         err0 = max(float(np.max(np.abs(rd))) / s_d, viol, float(comp) / s_d)
         return {"sl": sl, "su": su, "jvm": jvm, "Jty": Jty, "gf": gf, "rd": rd, "viol": viol,
                 "s_d": s_d, "err0": err0}
@@ -458,8 +459,9 @@ class InteriorPointSolver:
         new mu resets the filter."""
         sl, su, s_d = res["sl"], res["su"], res["s_d"]
         while it_.mu > self.tol / 10.0:
-            comp_mu = np.max(np.r_[np.where(prob.hasl, np.abs(sl * it_.zl - it_.mu), 0.0),
-                                   np.where(prob.hasu, np.abs(su * it_.zu - it_.mu), 0.0)])
+            comp_mu = np.max(np.concatenate([
+                np.where(prob.hasl, np.abs(sl * it_.zl - it_.mu), 0.0),
+                np.where(prob.hasu, np.abs(su * it_.zu - it_.mu), 0.0)]))
             err_mu = max(float(np.max(np.abs(res["rd"]))) / s_d, res["viol"],
                          float(comp_mu) / s_d)
             if err_mu > KAPPA_EPS * it_.mu:
@@ -480,15 +482,15 @@ class InteriorPointSolver:
         sig = np.where(prob.hasl, it_.zl / sl, 0.0) + np.where(prob.hasu, it_.zu / su, 0.0)
         grad_b = (res["gf"] + res["Jty"] - np.where(prob.hasl, mu / sl, 0.0)
                   + np.where(prob.hasu, mu / su, 0.0))
-        w_vals = np.r_[hv[pat.hmask], prob.qvals]  # the Hessian entries, for the test
+        w_vals = np.concatenate([hv[pat.hmask], prob.qvals])  # the Hessian entries, for the test
         sol = self._factor_with_inertia_correction(pat, w_vals, sig, res["jvm"], grad_b,
-                                                   np.r_[-grad_b, -it_.cv])
+                                                   np.concatenate([-grad_b, -it_.cv]))
         dx = sol[:nf]
         dzl = np.where(prob.hasl, mu / sl - it_.zl - it_.zl / sl * dx, 0.0)
         dzu = np.where(prob.hasu, mu / su - it_.zu + it_.zu / su * dx, 0.0)
         self._times[1] += time.perf_counter() - t0
         tau = max(TAU_MIN, 1.0 - mu)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             a_max = min(1.0,
                         float(np.min(np.where(prob.hasl & (dx < 0), -tau * sl / dx, np.inf))),
                         float(np.min(np.where(prob.hasu & (dx > 0), tau * su / dx, np.inf))))
@@ -513,7 +515,7 @@ class InteriorPointSolver:
             sol = kkt.solve(rhs)
             if not np.all(np.isfinite(sol)):
                 raise _Stop(SolverStatus.NUMERICAL, "non-finite step")
-            dt = kkt.solve(np.r_[-grad_b, np.zeros(m)])[:nf]
+            dt = kkt.solve(np.concatenate([-grad_b, np.zeros(m)]))[:nf]
             curv = (float(np.sum(w_vals * dt[pat.w_r] * dt[pat.w_c]))
                     + float(dt @ ((sig + shift) * dt)))
             if curv >= self.curv_kappa * float(dt @ dt) or float(dt @ dt) < 1e-24:
@@ -572,7 +574,7 @@ class InteriorPointSolver:
         yield vt, cvt
         if not first or float(np.sum(np.abs(cvt))) < theta:
             return
-        s2 = prob.pat.kkt.solve(np.r_[np.zeros(prob.pat.nf), -cvt])
+        s2 = prob.pat.kkt.solve(np.concatenate([np.zeros(prob.pat.nf), -cvt]))
         if not np.all(np.isfinite(s2)):
             return
         vs = it_.v.copy()
@@ -674,7 +676,7 @@ class BorderedBandedKkt:
         rp = rhs[self.order]
         x1 = self._band_solve(rp[:-1])
         xb = (rp[-1] - float(self.brow @ x1)) / self.schur
-        out_p = np.r_[x1 - self.x2 * xb, xb]
+        out_p = np.concatenate([x1 - self.x2 * xb, [xb]])
         out = np.empty_like(out_p)
         out[self.order] = out_p
         return out

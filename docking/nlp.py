@@ -204,7 +204,7 @@ class DockingNlp:
         evaluation (to pass to :meth:`lagrangian_hessian`); else (g, None, None)."""
         z, w, T = self.split(x)
         ev = self.hs.evaluate(z, w, T, jac)
-        g = np.r_[(ev["d"] / self.row_scale).ravel(), z[1:, U] * z[1:, R]]
+        g = np.concatenate([(ev["d"] / self.row_scale).ravel(), z[1:, U] * z[1:, R]])
         if not jac:
             return g, None, None
         rs = (1.0 / self.row_scale)[None, :, None]

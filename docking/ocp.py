@@ -295,10 +295,17 @@ class DockingPlan:
     fallback_solver_status: SolverStatus | None = None  # the interior point's own outcome
     #   (CONVERGED when its plan failed a check)
     fallback_cpu_time: float = 0.0  # s, CPU of that failed solve (part of cpu_time)
+    _trajectories: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def success(self) -> bool:
         return self.status is PlanStatus.SUCCESS
+
+    def __getstate__(self) -> dict:
+        """Pickled and copied without the cached trajectories (Drake's are not picklable)."""
+        state = self.__dict__.copy()
+        state["_trajectories"] = {}
+        return state
 
     @property
     def distance(self) -> float:
@@ -306,13 +313,28 @@ class DockingPlan:
         return float(self.z[-1, S])
 
     def state_trajectory(self, params: VehicleParams) -> PiecewisePolynomial:
-        """Cubic Hermite interpolation of the 11 vehicle states (the collocation polynomial)."""
+        """Cubic Hermite interpolation of the 11 vehicle states (the collocation polynomial).
+        Built once per plan and params (~1 ms at N = 40: the closed loop's executor and the
+        next warm start share it) while t, z and w stay the same arrays; read-only."""
+        key = ("z", self.t, self.z, self.w)
+        hit = self._trajectories.get("z")
+        if hit is not None and all(a is b for a, b in zip(hit[0][1:], key[1:], strict=True)) \
+                and hit[1] == params:
+            return hit[2]
         zdot = f_values(self.z[:, :NX], self.w, params)[:, :NX].T  # the compiled kernels
-        return PiecewisePolynomial.CubicHermite(self.t, self.z[:, :NX].T, zdot)
+        traj = PiecewisePolynomial.CubicHermite(self.t, self.z[:, :NX].T, zdot)
+        self._trajectories["z"] = (key, params, traj)
+        return traj
 
     def input_trajectory(self) -> PiecewisePolynomial:
-        """First-order hold of (v_delta_cmd rad/s, fx N), as used by the transcription."""
-        return PiecewisePolynomial.FirstOrderHold(self.t, self.w.T)
+        """First-order hold of (v_delta_cmd rad/s, fx N), as used by the transcription
+        (built once per plan like :meth:`state_trajectory`; read-only)."""
+        hit = self._trajectories.get("w")
+        if hit is not None and hit[0][0] is self.t and hit[0][1] is self.w:
+            return hit[1]
+        traj = PiecewisePolynomial.FirstOrderHold(self.t, self.w.T)
+        self._trajectories["w"] = ((self.t, self.w), traj)
+        return traj
 
     def knot_rates(self, params: VehicleParams) -> np.ndarray:
         """d(vehicle state)/dt (N+1, 11) at the knots: the Hermite interpolation's slopes."""

@@ -107,3 +107,20 @@ def test_vectorized_interpolation_equals_drakes(solved):
         np.testing.assert_array_equal(plan.states_at(plan.t, ocp.params), plan.z[:, :NX])
         np.testing.assert_allclose(plan.inputs_at(tq), plan.input_trajectory().vector_values(
             tq).T, rtol=1e-13, atol=1e-9)
+
+
+def test_trajectories_are_built_once_per_plan_and_not_pickled(solved):
+    import pickle
+
+    ocp, plans = solved
+    plan = replace(plans[0])  # a fresh copy: no cached trajectories
+    a = plan.state_trajectory(ocp.params)
+    assert plan.state_trajectory(ocp.params) is a
+    assert plan.input_trajectory() is plan.input_trajectory()
+    z = plan.z.copy()
+    z[3, U] += 0.05
+    moved = replace(plan, z=z)  # other arrays: built anew, with the new values
+    b = moved.state_trajectory(ocp.params)
+    assert b is not a and b.value(plan.t[3])[U, 0] == pytest.approx(z[3, U], abs=1e-12)
+    back = pickle.loads(pickle.dumps(plan))  # Drake's trajectories do not pickle: dropped
+    np.testing.assert_allclose(back.state_trajectory(ocp.params).value(1.0), a.value(1.0))

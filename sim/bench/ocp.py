@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from docking.dynamics import NX
 from docking.ocp import (
     MEASURED_COLD_METHOD,
     MEASURED_WARM_METHOD,
@@ -61,7 +60,9 @@ def _random_problem(rng: np.random.Generator, tip_x: float) -> tuple[np.ndarray,
 
 def _moved(plan: DockingPlan, ocp: DockingOcp, rng: np.random.Generator,
            dt: float = 0.1) -> tuple[np.ndarray, Pose2]:
-    z = plan.state_trajectory(ocp.params).value(dt).ravel()[:NX]
+    # (the plan's numpy interpolation: building its Drake trajectory here would hand the
+    # next warm start of that plan's program a cached one the other rows do not get)
+    z = plan.states_at(np.array([dt]), ocp.params)[0]
     p = plan.pallet
     pal = Pose2(p.x + rng.normal(0, 0.03), p.y + rng.normal(0, 0.03),
                 p.yaw + np.radians(rng.normal(0, 0.3)))
