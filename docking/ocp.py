@@ -127,9 +127,10 @@ INTERFACE_METHODS = ("ipm", "ipopt_exact")
 METHODS = (*INTERFACE_METHODS, "nlp")
 # the fastest at equal success, measured by ``bench ocp`` (issue 12; docs/vehicle_model.md):
 # cold, IPOPT with exact Hessians (50 problems per N: 50 / 50 / 50 checked plans at N = 20 /
-# 40 / 80 against the interior point's 48 / 49 / 48, the interior point 1.7-2.4x its CPU
-# time); warm, the interior point (0.81 / 0.63 / 0.62x IPOPT's time; it failed 4 / 0 / 1 of
-# 50 warm re-solves, IPOPT 1 / 0 / 0: not equal at N = 20)
+# 40 / 80 against the interior point's 48 / 49 / 48, the interior point 1.7-2.0x its CPU
+# time); warm, the interior point with IPOPT warm as its fallback (median CPU 0.70 / 0.49 /
+# 0.48x IPOPT warm's; the interior point alone failed 4 / 0 / 1 of 50 warm re-solves, with
+# the fallback 2 / 0 / 0, IPOPT 1 / 0 / 0: not equal at N = 20)
 MEASURED_COLD_METHOD = "ipopt_exact"
 MEASURED_WARM_METHOD = "ipm"
 
