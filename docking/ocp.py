@@ -117,6 +117,23 @@ LIMIT_CHECKS = (
     ("fx >= -brake limit (N)", 1e-3),
     ("|u r| <= lateral accel max (m/s^2)", 1e-3),
 )
+
+
+def limit_verdict(excess: tuple[float, ...], plan: DockingPlan, N: int) -> tuple[float, str]:
+    """(worst excess, message) of a plan from the largest excess of each of LIMIT_CHECKS (in
+    its order; '' when every check is within its tolerance and the end pose is reached)."""
+    worst, msg = 0.0, ""
+    for (name, tol), e in zip(LIMIT_CHECKS, excess, strict=True):
+        e = float(e)
+        worst = max(worst, e)
+        if e > tol and not msg:
+            msg = f"limit violated: {name} by {e:.4g}"
+    end_err = float(np.hypot(plan.z[N, X] - plan.target.x, plan.z[N, Y] - plan.target.y))
+    if end_err > 1e-3 and not msg and not plan.soft_terminal:
+        msg = f"end pose misses the engagement pose by {end_err:.4f} m"
+    return worst, msg
+
+
 # failed cold plans that are UNREACHABLE when the geometry is near the edge of reachability
 UNREACHABLE_CANDIDATES = (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
                           PlanStatus.SOLVER_FAILED, PlanStatus.LIMIT_VIOLATION,
@@ -1143,16 +1160,7 @@ class DockingOcp:
             np.max(-sp.brake_force_max - ww[:, FX]),
             np.max(np.abs(plan.z[1:, U] * plan.z[1:, R])) - sp.lateral_accel_max,
         )
-        worst, msg = 0.0, ""
-        for (name, tol), e in zip(LIMIT_CHECKS, excess, strict=True):
-            e = float(e)
-            worst = max(worst, e)
-            if e > tol and not msg:
-                msg = f"limit violated: {name} by {e:.4g}"
-        end_err = float(np.hypot(plan.z[N, X] - plan.target.x, plan.z[N, Y] - plan.target.y))
-        if end_err > 1e-3 and not msg and not plan.soft_terminal:
-            msg = f"end pose misses the engagement pose by {end_err:.4f} m"
-        return worst, msg
+        return limit_verdict(excess, plan, N)
 
     def estimate_end_error(self, plan: DockingPlan) -> tuple[float, float]:
         """Estimated end error (m, rad) of integrating the plan's inputs from its start.

@@ -28,7 +28,7 @@ from docking.dynamics import (
     X,
     Y,
 )
-from docking.ocp import LIMIT_CHECKS, DockingOcp, DockingPlan
+from docking.ocp import DockingOcp, DockingPlan, limit_verdict
 from models.frames import wrap_angle
 
 
@@ -100,16 +100,8 @@ def check_limits_reference(ocp: DockingOcp, plan: DockingPlan) -> tuple[float, s
         -sp.brake_force_max - ww[:, FX],
         np.abs(plan.z[1:, U] * plan.z[1:, R]) - sp.lateral_accel_max,
     ]
-    worst, msg = 0.0, ""
-    for (name, tol), ex in zip(LIMIT_CHECKS, excess, strict=True):
-        e = float(np.max(ex)) if ex.size else -np.inf
-        worst = max(worst, e)
-        if e > tol and not msg:
-            msg = f"limit violated: {name} by {e:.4g}"
-    end_err = float(np.hypot(plan.z[N, X] - plan.target.x, plan.z[N, Y] - plan.target.y))
-    if end_err > 1e-3 and not msg and not plan.soft_terminal:
-        msg = f"end pose misses the engagement pose by {end_err:.4f} m"
-    return worst, msg
+    return limit_verdict(tuple(float(np.max(ex)) if ex.size else -np.inf for ex in excess),
+                         plan, N)
 
 
 def estimate_end_error_reference(ocp: DockingOcp, plan: DockingPlan) -> tuple[float, float]:
