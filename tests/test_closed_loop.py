@@ -165,6 +165,30 @@ def test_filter_association_refuses_ambiguous_scans():
     np.testing.assert_allclose(g.est.mean, true)  # the prior, untouched
 
 
+def test_filter_never_starts_on_a_neighbour_seen_while_the_target_is_not():
+    """Bench row2 seed 86: while the truck drives and only the neighbour (1.04 m beside the
+    named target, prior sd 0.1 m) is seen, the track's covariance grows with the unobserved
+    drift rate until the neighbour is inside its gate; the first detection fused must lie in
+    the target's prior gate too (as a re-start's), so the neighbour is not taken, and the
+    target, once seen, is."""
+    X_WT = Pose2(8.3, -0.26, 0.02)
+    R = np.diag([0.012 ** 2, 0.012 ** 2, np.radians(0.5) ** 2])
+    f = PalletPoseFilter(X_WT, FilterConfig(), prior_sd=(0.1, np.radians(3.0)))
+    neighbour = X_WT.to_array() + np.array([0.03, -1.04, 0.02])
+    opened = None
+    for k in range(1, 300):  # up to 24 s at 0.25 m/s toward the pallets
+        t = 0.08 * k
+        f.predict(0.02, 0.08, np.array([0.02 * k, 0.0]))
+        f.step([(neighbour, R, 1.0)], t)
+        if opened is None and f.mahalanobis2(neighbour, R) < FilterConfig().gate_chi2:
+            opened = t  # the track's own gate now holds the neighbour
+    assert opened is not None
+    assert f.est.n_used == 0 and abs(f.est.mean[1] - X_WT.y) < 0.05  # not taken
+    target = X_WT.to_array() + np.array([0.02, 0.03, 0.0])
+    f.step([(neighbour, R, 1.0), (target, R, 1.0)], 10.0)
+    assert f.est.n_used == 1 and abs(f.est.mean[1] - target[1]) < 0.02
+
+
 def test_filter_follows_the_odometry_yaw_drift():
     """With a gyro bias the pallet turns about the truck in O; the filter's drift-rate state
     finds the rate and its yaw estimate does not lag behind the drift (as it does without)."""

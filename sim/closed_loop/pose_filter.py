@@ -14,9 +14,11 @@ Association (the target's identity): of a scan's detections the one nearest to t
 (Mahalanobis) is fused only when it is unambiguous -- the next one inside the gate is
 ``ambiguity_ratio`` times farther (d^2); else nothing is fused and the scan counts as
 ambiguous (``ambiguous_in_row``; the controller stops and, if it does not clear, refuses).
-A track is re-started (``reinit_after`` rejections in a row) only on a detection inside the
-gate of the target's prior (its pose and uncertainty as given, with the odometry drift since
-added): never on a neighbour seen better.
+A track is started (its first detection) and re-started (``reinit_after`` rejections in a row)
+only on a detection inside the gate of the target's prior (its pose and uncertainty as given,
+with the odometry drift since added, not the drift rate's growth): never on a neighbour seen
+better or seen while the target is not (bench row2 seed 86: the track's lateral sd grew from
+0.18 to 0.29 m while only the neighbour, 1.04 m beside the target, was seen, and it was fused).
 """
 
 from __future__ import annotations
@@ -192,7 +194,11 @@ class PalletPoseFilter:
         S = P + Rm
         d2 = float(nu @ np.linalg.solve(S, nu))
         self.est.last_d2 = d2
-        if not np.isfinite(d2) or d2 > self.cfg.gate_chi2:
+        # the first detection fused must lie inside the target's prior gate too, as a
+        # re-start's must: the track's own covariance also grows with the unobserved drift
+        # rate, and a pallet beside an unseen target must not become the target through it
+        first_off_prior = self.est.n_used == 0 and self.prior_d2(z, R) > self.cfg.gate_chi2
+        if not np.isfinite(d2) or d2 > self.cfg.gate_chi2 or first_off_prior:
             self.est.n_rejected += 1
             self.rejected_in_row += 1
             self.est.history.append((t, *np.asarray(z, dtype=float), False))
