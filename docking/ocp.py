@@ -384,11 +384,6 @@ class DockingPlan:
         return self.w[k] + s * (self.w[k + 1] - self.w[k])
 
 
-def _rot(psi: float) -> np.ndarray:
-    c, s = np.cos(psi), np.sin(psi)
-    return np.array([[c, -s], [s, c]])
-
-
 class DockingOcp:
     """The docking OCP for one vehicle, built once and re-solved in place.
 

@@ -194,6 +194,11 @@ class ScanContext:
         self.coarse[:] = [d for d in self.coarse if d.X_LP is not c.X_LP]
 
 
+def _pose_sd(cov: np.ndarray) -> np.ndarray:
+    """1 sigma (x m, y m, yaw rad) of a pose covariance."""
+    return np.sqrt(np.diag(cov))
+
+
 def _detection(c: Candidate) -> Detection:
     return Detection(c.pallet, c.X_LP, float(c.pcp), c.covariance, c.status, c.reason)
 
@@ -425,7 +430,6 @@ class PalletFinder:
             self._consensus(c, ctx)
             if c.status == REJECTED:  # the camera said no: it claims nothing
                 return False
-        self._accuracy(c)
         if c.status in CONFIRMED and self._contradicted(c, ctx):
             return False
         ctx.claimed.append(c)
@@ -444,7 +448,7 @@ class PalletFinder:
         """Is the predicted pose sd (design and block tolerances marginalized) beyond what
         forking needs (``max_sd_xy``, ``max_sd_yaw_deg``: 3 cm / 1 deg over ACCURACY_SIGMAS)?"""
         cfg = self.config
-        sd = np.sqrt(np.diag(c.covariance))
+        sd = _pose_sd(c.covariance)
         return bool(sd[0] > cfg.max_sd_xy or sd[1] > cfg.max_sd_xy
                     or sd[2] > np.radians(cfg.max_sd_yaw_deg))
 
@@ -456,8 +460,8 @@ class PalletFinder:
         """A confirmed pallet too uncertain to fork from (``_too_uncertain``) is COARSE: a
         pallet is there (every other gate passed), its pose is not good enough yet."""
         cfg = self.config
-        sd = np.sqrt(np.diag(c.covariance))
         if c.status == ACCEPTED and self._too_uncertain(c):
+            sd = _pose_sd(c.covariance)
             c.status, c.reason = COARSE, (
                 f"pose too uncertain to fork: sd {1e3 * sd[0]:.0f} mm, {1e3 * sd[1]:.0f} mm, "
                 f"{np.degrees(sd[2]):.2f} deg (limits {1e3 * cfg.max_sd_xy:.0f} mm, "
@@ -734,13 +738,19 @@ class PalletFinder:
             return None
         return best
 
-    def _fit_pose(self, c: Candidate, design: Design, ctx: ScanContext) -> FitResult:
-        """The pose alone, with the design given, from the template pose."""
+    def _refine(self, segments: np.ndarray, ranges, angles, X0: Pose2,
+                coarse_scales: tuple[float, ...] = ()) -> FitResult:
+        """The pose alone, block outlines ``segments`` (in P) given, from X0: the finder's one
+        direct-search setting (final scale 3 sigma, at least 15 mm; its budget and search)."""
         sigma = self.sensor.noise.range_sigma
-        return refine(self.spaces[c.pallet].segments(design), ctx.ranges, ctx.angles,
-                      c.X_LP_init, sigma, coarse_scales=self.config.fit_coarse_scales,
+        return refine(segments, ranges, angles, X0, sigma, coarse_scales=coarse_scales,
                       final_scale=max(3 * sigma, 0.015), max_evals=self.config.fit_max_evals,
                       search=self.config.fit_direct_search)
+
+    def _fit_pose(self, c: Candidate, design: Design, ctx: ScanContext) -> FitResult:
+        """The pose alone, with the design given, from the template pose."""
+        return self._refine(self.spaces[c.pallet].segments(design), ctx.ranges, ctx.angles,
+                            c.X_LP_init, self.config.fit_coarse_scales)
 
     def _fit(self, c: Candidate, design: Design, ctx: ScanContext,
              starts: list[tuple[float, float]],
@@ -769,20 +779,12 @@ class PalletFinder:
         for dy, dyaw in starts:
             X0 = start.X_LP @ Pose2(0.0, dy, np.radians(dyaw))
             if space.family is None:  # a drawing: the pose alone, from the shifted start
-                f, d = self._refit_pose(space, design, X0, ctx), design
+                f, d = self._refine(space.segments(design), ctx.ranges, ctx.angles, X0), design
             else:
                 f, d = self._fit_design(space, design, X0, ctx.ranges, ctx.angles)
             out.append((cost(f, d), f, d))
         out.sort(key=lambda t: t[0])  # stable: the incumbent wins ties
         return out
-
-    def _refit_pose(self, space: DesignSpace, design: Design, X0: Pose2,
-                    ctx: ScanContext) -> FitResult:
-        """The pose alone from X0, at the final scale (a restart of a drawing's fit)."""
-        sigma = self.sensor.noise.range_sigma
-        return refine(space.segments(design), ctx.ranges, ctx.angles, X0, sigma,
-                      coarse_scales=(), final_scale=max(3 * sigma, 0.015),
-                      max_evals=self.config.fit_max_evals, search=self.config.fit_direct_search)
 
     def _fit_design(self, space: DesignSpace, design: Design, X0: Pose2, ranges,
                     angles) -> tuple[FitResult, Design]:
@@ -790,16 +792,13 @@ class PalletFinder:
         cfg = self.config
         sigma = self.sensor.noise.range_sigma
         scale = max(3 * sigma, 0.015)
-        budget = {"max_evals": cfg.fit_max_evals, "search": cfg.fit_direct_search}
-        fit = refine(space.segments(design), ranges, angles, X0, sigma, coarse_scales=(),
-                     final_scale=scale, **budget)
+        fit = self._refine(space.segments(design), ranges, angles, X0)
         for _ in range(cfg.design_rounds):
             new, _, X = space.estimate(fit.X_LP, design, ranges, angles, scale)
             if new == design and X == fit.X_LP:
                 break
             design = new
-            fit = refine(space.segments(design), ranges, angles, X, sigma,
-                         coarse_scales=(), final_scale=scale, **budget)
+            fit = self._refine(space.segments(design), ranges, angles, X)
         how = polish if cfg.fit_polish == "gauss-newton" else polish_least_squares
         X, polished = how(space, design, fit.X_LP, ranges, angles, sigma, scale)
         moved = np.hypot(X.x - fit.X_LP.x, X.y - fit.X_LP.y)

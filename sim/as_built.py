@@ -11,6 +11,8 @@ scene is tagged ``blocked``: such a pallet must never be reported dockable).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from models.frames import Pose2
@@ -46,8 +48,6 @@ def as_built_world(scene: Scene, rng: np.random.Generator, worn: bool = True) ->
     from its family (same name and pose: the finder still assumes the drawing; the world's
     pallet is a different object, within the standard's tolerances and, ``worn``, damaged).
     Other pallets (drawings without a family, pallets already built) are kept."""
-    from dataclasses import replace
-
     pals = []
     for p in scene.pallets:
         fam = DRAWING_FAMILY.get(p.model_name) if p.built is None else None

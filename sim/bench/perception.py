@@ -405,8 +405,11 @@ class _Tally:
     miss: Counter = field(default_factory=Counter)
     errs: list = field(default_factory=list)  # (mm, deg) of the accepted true pallets
 
-    def score(self, sc: Scene, res, spec, eligible: bool) -> None:
+    def score(self, sc: Scene, res, eligible: bool, plank: bool) -> None:
+        """Count one scene's result; ``eligible`` and ``plank`` from :func:`_eligible`."""
         c, faces, X = self.c, face_poses(sc, 0), sc.X_LP(0)
+        if plank:
+            c["scan plane above or below the blocks at the pallet (not counted)"] += 1
         for det in res.detections:
             d, a = _nearest_face(det, faces)
             if d >= 0.3:
@@ -470,15 +473,14 @@ class _Tally:
                 "time_ms_median": float(np.median(times))}
 
 
-def _eligible(sc: Scene, spec, tally: Counter) -> bool:
-    """An unoccluded pallet within 4 m whose blocks the scan plane cuts (a plane above the
-    blocks or in the bottom boards shows a plank: counted apart, not eligible)."""
+def _eligible(sc: Scene, spec) -> tuple[bool, bool]:
+    """(eligible, plank): an unoccluded pallet within 4 m whose blocks the scan plane cuts;
+    a free pallet in view that the plane passes above the blocks or in the bottom boards
+    shows a plank (counted apart, not eligible)."""
     X = sc.X_LP(0)
     in_view = np.hypot(X.x, X.y) <= 4.0 and visibility(sc, 0, spec) >= 0.8
     on_blocks = block_height_fraction(sc, 0, spec) >= 0.5
-    if in_view and not on_blocks and "blocked" not in sc.tags:
-        tally["scan plane above or below the blocks at the pallet (not counted)"] += 1
-    return in_view and on_blocks
+    return in_view and on_blocks, in_view and not on_blocks and "blocked" not in sc.tags
 
 
 def as_built_detection(sensor: str, n: int, seed0: int, label: str,
@@ -507,14 +509,13 @@ def as_built_detection(sensor: str, n: int, seed0: int, label: str,
         t = time.perf_counter()
         res = finder.find(scan)
         times.append(1e3 * (time.perf_counter() - t))
-        eligible = _eligible(sc, spec, laser.c)
-        laser.score(sc, res, spec, eligible)
+        view = _eligible(sc, spec)  # once per scene: it casts the scene twice more
+        laser.score(sc, res, *view)
         if renderer is not None:
             if any(q.status == AMBIGUOUS for q in res.candidates):
                 res = finder.find(scan, renderer.render(sc), cam)
                 n_images += 1
-            _eligible(sc, spec, look.c)
-            look.score(sc, res, spec, eligible)
+            look.score(sc, res, *view)
     title = (f"As-built pallets ({label}, seeds {seed0}..{seed0 + n - 1}), {spec.name}, finder "
              f"looks for {', '.join(AS_BUILT_FINDER)}")
     out = laser.report(title + ", laser alone", times)
