@@ -166,6 +166,16 @@ class FindResult:
                 "timing_ms": self.timing_ms, "beams": self.beam_counts}
 
 
+SAME_POSE_M, SAME_POSE_RAD = 1e-4, 1e-5  # pose-only fits this close continue alike (the
+# direct search's own tolerance XATOL is 1e-3)
+
+
+def _same_pose(A: Pose2, B: Pose2) -> bool:
+    """Are two fitted poses one for the design fit that follows (``SAME_POSE_*``)?"""
+    return bool(np.hypot(A.x - B.x, A.y - B.y) < SAME_POSE_M
+                and abs(float(wrap_angle(A.yaw - B.yaw))) < SAME_POSE_RAD)
+
+
 @dataclass
 class ScanContext:
     """What one scan gives every candidate of one ``PalletFinder.find`` call, and the
@@ -776,23 +786,27 @@ class PalletFinder:
             return robust_cost(f.X_LP.to_array(), space.segments(d), a, r, scale)
 
         out = [(cost(*incumbent), *incumbent)] if incumbent else []
+        seen: list[tuple[FitResult, tuple[FitResult, Design]]] = []
         for dy, dyaw in starts:
             X0 = start.X_LP @ Pose2(0.0, dy, np.radians(dyaw))
+            first = self._refine(space.segments(design), ctx.ranges, ctx.angles, X0)
             if space.family is None:  # a drawing: the pose alone, from the shifted start
-                f, d = self._refine(space.segments(design), ctx.ranges, ctx.angles, X0), design
-            else:
-                f, d = self._fit_design(space, design, X0, ctx.ranges, ctx.angles)
+                f, d = first, design
+            else:  # starts whose pose-only fits meet continue alike: fitted once
+                same = next((r for p, r in seen if _same_pose(p.X_LP, first.X_LP)), None)
+                f, d = same or self._fit_design(space, design, first, ctx.ranges, ctx.angles)
+                seen.append((first, (f, d)))
             out.append((cost(f, d), f, d))
         out.sort(key=lambda t: t[0])  # stable: the incumbent wins ties
         return out
 
-    def _fit_design(self, space: DesignSpace, design: Design, X0: Pose2, ranges,
+    def _fit_design(self, space: DesignSpace, design: Design, fit: FitResult, ranges,
                     angles) -> tuple[FitResult, Design]:
-        """From pose X0: rounds of design search and pose refit, then the joint polish."""
+        """From the pose-only fit ``fit`` of ``design``: rounds of design search and pose
+        refit, then the joint polish."""
         cfg = self.config
         sigma = self.sensor.noise.range_sigma
         scale = max(3 * sigma, 0.015)
-        fit = self._refine(space.segments(design), ranges, angles, X0)
         for _ in range(cfg.design_rounds):
             new, _, X = space.estimate(fit.X_LP, design, ranges, angles, scale)
             if new == design and X == fit.X_LP:
