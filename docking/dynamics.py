@@ -208,19 +208,40 @@ def kinematic_state(x: float, y: float, psi: float, u: float, delta: float,
 
 class ForkliftPlant(LeafSystem):
     """Drake system of :func:`vehicle_dynamics` (double): input port ``command`` (v_delta_cmd rad/s,
-    fx N), continuous state z (11), output port ``state``."""
+    fx N), continuous state z (11), output port ``state``.
 
-    def __init__(self, params: VehicleParams):
+    ``compiled`` (default): dz/dt from the C kernel :mod:`docking.compiled` generates from
+    :func:`dynamics_components` (the same equations, ~20x cheaper per evaluation than the
+    Python scalar code); the Python evaluation when the kernel is unavailable (no C compiler,
+    ``RLPF_DOCK_NO_COMPILE=1``) or ``compiled=False``. The two agree to rounding (test)."""
+
+    def __init__(self, params: VehicleParams, compiled: bool = True):
         super().__init__()
         self.params = params
+        self._kernel = None
+        if compiled:
+            from docking.compiled import kernels  # (imports this module: not at the top)
+
+            k = kernels()
+            if k is not None:
+                self._kernel, self._prm = k, k.params_vector(params)
         self.DeclareContinuousState(NX)
-        self.DeclareVectorInputPort("command", NU)
+        self._command = self.DeclareVectorInputPort("command", NU)
         self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
+
+    @property
+    def compiled(self) -> bool:
+        """Whether dz/dt comes from the compiled kernel."""
+        return self._kernel is not None
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         z = context.get_continuous_state_vector().CopyToVector()
-        w = self.get_input_port(0).Eval(context)
-        derivatives.get_mutable_vector().SetFromVector(vehicle_dynamics(z, w, self.params))
+        w = self._command.Eval(context)
+        if self._kernel is not None:
+            dz = self._kernel.f(np.concatenate((z, w))[None], self._prm)[0, :NX]
+        else:
+            dz = vehicle_dynamics(z, w, self.params)
+        derivatives.get_mutable_vector().SetFromVector(dz)
 
 
 __all__ = [

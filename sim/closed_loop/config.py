@@ -229,6 +229,30 @@ class VehicleOverrides:
 
 
 @dataclass
+class IntegratorConfig:
+    """How the Simulator integrates the plant (Drake's ``SimulatorConfig``; schemes:
+    ``pydrake.systems.analysis.GetIntegrationSchemes()``)."""
+
+    scheme: str = "runge_kutta5"
+    max_step: float = 0.01  # s, largest step (the fixed step without error control)
+    accuracy: float = 1e-4  # target accuracy of error-controlled schemes
+    error_control: bool = False
+    # default: 5th-order Runge-Kutta at a fixed 10 ms (the steps also end at every event:
+    # odometry at 100 Hz, the controller at 50 Hz, scans). Seed 3 of the bench: 2400 steps and
+    # 16800 evaluations of dz/dt for 20.8 s, against 20317 steps and 62691 evaluations of the
+    # error-controlled RK3 at accuracy 1e-4 (the old default, whose steps its error control
+    # held near 1 ms), same insertion errors to 1e-5 mm; error bound: tests/test_plant.py
+
+    def simulator_config(self, realtime: bool = False):
+        """The Drake ``SimulatorConfig`` of these settings."""
+        from pydrake.systems.analysis import SimulatorConfig
+
+        return SimulatorConfig(integration_scheme=self.scheme, max_step_size=self.max_step,
+                               accuracy=self.accuracy, use_error_control=self.error_control,
+                               target_realtime_rate=1.0 if realtime else 0.0)
+
+
+@dataclass
 class RunConfig:
     """One closed-loop run: sensors, truth, randomness."""
 
@@ -244,6 +268,7 @@ class RunConfig:
     vehicle_overrides: dict = field(default_factory=dict)  # tau, B, C, mu of the vehicle
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    integrator: IntegratorConfig = field(default_factory=IntegratorConfig)
 
 
 @dataclass

@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
@@ -22,7 +22,12 @@ from models.frames import Pose2
 from models.scanner import load_scanner
 from models.vehicle import VehicleSpec, load_vehicle
 from rlpf.finder import PalletFinder
-from sim.closed_loop.config import ControllerConfig, RunConfig, apply_vehicle_overrides
+from sim.closed_loop.config import (
+    ControllerConfig,
+    IntegratorConfig,
+    RunConfig,
+    apply_vehicle_overrides,
+)
 from sim.closed_loop.controller import PHASES, ControllerState, DockingController, Phase
 from sim.closed_loop.laser import LaserSystem, default_X_VL
 from sim.closed_loop.odometry import OdometrySystem
@@ -56,6 +61,7 @@ class ClosedLoop:
     true_params: VehicleParams
     ctrl_params: VehicleParams
     X_VL: Pose2
+    integrator: IntegratorConfig = field(default_factory=IntegratorConfig)
     visualizer: object | None = None
     camera: object | None = None
 
@@ -191,7 +197,7 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
     diagram = b.Build()
     diagram.set_name("closed_loop_docking")
     return ClosedLoop(diagram, plant, laser, odo, perc, filt, ctl, loggers, scenario, spec,
-                      true_params, ctrl_params, X_VL, viz, cam_sys)
+                      true_params, ctrl_params, X_VL, run.integrator, viz, cam_sys)
 
 
 def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
@@ -205,11 +211,7 @@ def run_closed_loop(loop: ClosedLoop, *, realtime: bool = False,
     ctx = sim.get_mutable_context()
     pctx = loop.plant.GetMyMutableContextFromRoot(ctx)
     pctx.SetContinuousState(initial_state(sc.X_WV0, sc.u0, loop.true_params))
-    integ = sim.get_mutable_integrator()
-    integ.set_maximum_step_size(0.02)
-    integ.set_target_accuracy(1e-4)
-    if realtime:
-        sim.set_target_realtime_rate(1.0)
+    ApplySimulatorConfig(loop.integrator.simulator_config(realtime), sim)
     ctl = loop.controller
     cctx = ctl.GetMyContextFromRoot(ctx)
     status_port, state_port = ctl.GetOutputPort("status"), loop.plant.get_output_port(0)
