@@ -4,12 +4,12 @@ mounted on the laser at its calibrated X_LC)."""
 
 from __future__ import annotations
 
-import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from docking.dynamics import NX, PSI, X, Y
 from models.frames import Pose2
+from sim.closed_loop.noise import RngState
 from sim.world import Scene
 
 
@@ -30,7 +30,8 @@ class CameraSystem(LeafSystem):
         self.scene, self.X_VL = scene, X_VL
         self.renderer = CameraRenderer(camera)
         self.rate_hz = float(rate_hz or self.renderer.spec.frame_rate_hz)
-        self._rng = np.random.default_rng([seed, 0xCA])
+        # the noise generator is state: a fresh Context starts from the seed
+        self._rng = self.DeclareAbstractState(AbstractValue.Make(RngState.seeded([seed, 0xCA])))
         self.DeclareVectorInputPort("plant_state", NX)
         self._img = self.DeclareAbstractState(AbstractValue.Make({}))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / self.rate_hz, 0.0, self._update)
@@ -41,7 +42,9 @@ class CameraSystem(LeafSystem):
         z = self.get_input_port(0).Eval(context)
         X_WL = Pose2(float(z[X]), float(z[Y]), float(z[PSI])) @ self.X_VL
         scene = self.scene if self.scene_at is None else self.scene_at(context.get_time())
-        img = self.renderer.render(scene, X_WL, rng=self._rng)
+        rng = context.get_abstract_state(int(self._rng)).get_value().generator()
+        img = self.renderer.render(scene, X_WL, rng=rng)
+        state.get_mutable_abstract_state(int(self._rng)).set_value(RngState.of(rng))
         if self.faults is not None:
             img = self.faults.camera_image(img, float(context.get_time()))
             if img is None:  # lost: no image (perception on the laser alone)

@@ -10,8 +10,6 @@ scan time (a tf lookup at the stamp), the true X_WL and each beam's object id (f
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -21,6 +19,7 @@ from models.frames import Pose2
 from models.scanner import ScannerSpec
 from models.vehicle import VehicleSpec
 from rlpf.laserscan import LaserScan
+from sim.closed_loop.noise import RngState
 from sim.world import Scene
 
 
@@ -55,7 +54,7 @@ class LaserSystem(LeafSystem):
         self._pose_port = self.DeclareVectorInputPort("X_OV", 3)
         # the noise generator is state: a fresh Context starts from the seed
         self._rng = self.DeclareAbstractState(AbstractValue.Make(
-            np.random.default_rng([seed, 0x1A5E])))
+            RngState.seeded([seed, 0x1A5E])))
         self._scan_index = self.DeclareAbstractState(AbstractValue.Make(empty_scan(spec)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(spec.scan_period, 0.0, self._update)
         if faults is not None and faults.delay > 0:  # each scan published ``delay`` late
@@ -72,14 +71,14 @@ class LaserSystem(LeafSystem):
         z = self._z_port.Eval(context)
         X_OV = self._pose_port.Eval(context)
         X_WL = Pose2(float(z[X]), float(z[Y]), float(z[PSI])) @ self.X_VL
-        rng = copy.deepcopy(context.get_abstract_state(int(self._rng)).get_value())
+        rng = context.get_abstract_state(int(self._rng)).get_value().generator()
         scene = self.scene if self.scene_at is None else self.scene_at(t)
         r, ids = scene.scan(self.spec, rng, self.noise, X_WL=X_WL)
         if f is not None:
             tgt = (scene.pallets[self.target].X_WP @ np.array([0.6, 0.0])
                    if self.target is not None else None)
             r = f.apply_to_ranges(r, self._angles, X_WL, tgt, rng)
-        state.get_mutable_abstract_state(int(self._rng)).set_value(rng)
+        state.get_mutable_abstract_state(int(self._rng)).set_value(RngState.of(rng))
         scan = LaserScan.from_spec(self.spec, r, stamp=t,
                                    meta={"valid": True, "X_OV": np.array(X_OV, dtype=float),
                                          "X_WL": X_WL.to_array(), "ids": ids})

@@ -10,8 +10,6 @@ steady rolling (what the controller's model predicts for the measured u, r, delt
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -20,6 +18,7 @@ from docking.dynamics import DELTA, FYFL, FYR, NU, NX, PSI, VDELTA, R, U, V, Veh
 from docking.dynamics import steady_tire_forces as _steady
 from models.frames import Pose2
 from sim.closed_loop.config import OdometryConfig
+from sim.closed_loop.noise import RngState
 
 # discrete state layout
 OX, OY, OPSI, OU, OR, ODELTA, OVDELTA, ODIST = range(8)
@@ -45,7 +44,7 @@ class OdometrySystem(LeafSystem):
         self._x = self.DeclareDiscreteState(x0)
         # the noise generator is state too: a fresh Context starts from the seed
         self._rng = self.DeclareAbstractState(AbstractValue.Make(
-            np.random.default_rng([seed, 0x0D0])))
+            RngState.seeded([seed, 0x0D0])))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._update)
         self.DeclareVectorOutputPort("estimated_state", NX, self._calc_state,
                                      {self.discrete_state_ticket(self._x)})
@@ -55,7 +54,7 @@ class OdometrySystem(LeafSystem):
     def _update(self, context, state) -> None:
         z = self._z_port.Eval(context)
         c = self.cfg
-        rng = copy.deepcopy(context.get_abstract_state(int(self._rng)).get_value())
+        rng = context.get_abstract_state(int(self._rng)).get_value().generator()
         s = np.array(context.get_discrete_state(self._x).value(), dtype=float)
         t = float(context.get_time())
         slip = 1.0 if self.faults is None else self.faults.speed_factor(t)
@@ -75,7 +74,7 @@ class OdometrySystem(LeafSystem):
         if jump is not None:  # the odometry pose jumps (by jump, in V)
             s[[OX, OY, OPSI]] = (Pose2(s[OX], s[OY], s[OPSI]) @ jump).to_array()
         state.get_mutable_discrete_state().get_mutable_vector(int(self._x)).SetFromVector(s)
-        state.get_mutable_abstract_state(int(self._rng)).set_value(rng)
+        state.get_mutable_abstract_state(int(self._rng)).set_value(RngState.of(rng))
 
     def _calc_state(self, context, out: BasicVector) -> None:
         s = context.get_discrete_state(self._x).value()
