@@ -16,6 +16,7 @@ pattern, c) are parameters, the bounds arguments: nothing is rebuilt per solve.
 
 from __future__ import annotations
 
+import hashlib
 import time
 
 import numpy as np
@@ -79,6 +80,14 @@ def casadi_functions(nlp: DockingNlp):
     return x, ca.vertcat(q, c), f, g
 
 
+# IPOPT instances built in this process, keyed by a hash of the problem's serialized CasADi
+# graph (x, p) -> (f, g) and the IPOPT options: CasADi derives the Hessian at construction
+# (~0.5 s per instance), and a closed-loop trial builds the same two (cold, warm) as the last.
+# A solver call keeps nothing between calls but the stats read right after it.
+_BUILT: dict = {}
+_BUILT_MAX = 16
+
+
 class CasadiIpopt:
     """IPOPT (exact Hessian, MUMPS) on a :class:`DockingNlp`; same call as the interior point's
     :meth:`docking.ipm.InteriorPointSolver.solve`."""
@@ -92,6 +101,7 @@ class CasadiIpopt:
         self.options = dict(options or {})
         self._funcs = casadi_functions(nlp)
         self._solvers: dict = {}
+        self._graph: str | None = None  # hash of the serialized problem graph (_BUILT's key)
         self.warm: tuple[np.ndarray, np.ndarray] | None = None  # lam_x, lam_g of the last solve
         self.last_outcome: NlpOutcome | None = None
 
@@ -107,9 +117,17 @@ class CasadiIpopt:
                 ip["max_cpu_time"] = max(float(time_limit), 1e-6)
             ip.update(WARM_OPTIONS if warm else COLD_OPTIONS)
             ip.update(self.options)
-            self._solvers[key] = ca.nlpsol("docking", "ipopt", {"x": x, "p": p, "f": f, "g": g},
-                                           {"ipopt": ip, "print_time": False,
-                                            "error_on_fail": False})
+            if self._graph is None:
+                fn = ca.Function("nlp", [x, p], [f, g])
+                self._graph = hashlib.sha256(fn.serialize().encode()).hexdigest()
+            built = (self._graph, repr(sorted(ip.items())))
+            if built not in _BUILT:
+                if len(_BUILT) >= _BUILT_MAX:
+                    _BUILT.pop(next(iter(_BUILT)))
+                _BUILT[built] = ca.nlpsol("docking", "ipopt", {"x": x, "p": p, "f": f, "g": g},
+                                          {"ipopt": ip, "print_time": False,
+                                           "error_on_fail": False})
+            self._solvers[key] = _BUILT[built]
         return self._solvers[key]
 
     def prebuild(self, cold_max_iter: int, warm_max_iter: int) -> None:
