@@ -20,6 +20,7 @@ from models.pallet import PalletModel, rectangles_to_segments
 from models.pallet_family import BANK_STEPS, SEARCHED, FamilyFace
 from rlpf.fit import robust_cost, robust_costs_grid
 from rlpf.geometry import (
+    beam_spacing,
     model_segments_P,
     predicted_ranges,
     range_jacobian,
@@ -272,7 +273,7 @@ def _silhouette_targets(segs: np.ndarray, X_LP: Pose2, angles: np.ndarray,
     out = np.full(len(sil), np.nan)
     if len(angles) < 2:
         return out
-    d = float(np.median(np.diff(angles)))
+    d = beam_spacing(angles)
     r_data = np.where(np.isnan(ranges), np.inf, ranges)
     for n, (ph, rc) in enumerate(zip(phi, r_c, strict=True)):
         i0 = int(np.clip(np.searchsorted(angles, ph), 3, len(angles) - 4))

@@ -198,6 +198,7 @@ class ScanContext:
     blocked: list[Detection] = field(default_factory=list)
     coarse: list[Detection] = field(default_factory=list)
     claimed: list[Candidate] = field(default_factory=list)  # accepted, ambiguous, blocked, coarse
+    line_cache: dict = field(default_factory=dict)  # cluster points -> lines, across passes
 
     def drop_detection(self, c: Candidate) -> None:
         self.detections[:] = [d for d in self.detections if d.X_LP is not c.X_LP]
@@ -369,7 +370,7 @@ class PalletFinder:
             work, cfg, self.sensor.noise.range_sigma, ctx.beam_spacing, self._cluster_link,
             self._min_front_width,
             accept=lambda ln: any(self._opening_centres(ln, m, ctx.beam_spacing)
-                                  for m in self.models))
+                                  for m in self.models), cache=ctx.line_cache)
         ctx.timing["hough"] += time.perf_counter() - t
         ctx.debug["lines"] += lines
         new = [c for c in self._match(grid, lines, ctx) if not any(

@@ -26,6 +26,7 @@ from models.frames import Pose2, wrap_angle
 from rlpf import kernels
 from rlpf.geometry import (
     _f64,
+    beam_spacing,
     point_segment_distance,
     predicted_ranges,
     range_jacobian,
@@ -111,6 +112,9 @@ def direct_search(x0: np.ndarray, segments_P: np.ndarray, a: np.ndarray, r: np.n
         return res.x, int(res.nfev)
     if search != "compass":
         raise ValueError(f"unknown direct search {search!r}; known: {DIRECT_SEARCHES}")
+    if kernels.ENABLED:
+        return kernels.compass(_f64(segments_P), x0, _f64(a), _f64(r), s, h, max_evals, XATOL,
+                               FATOL)
     x, f, evals = np.asarray(x0, dtype=float).copy(), robust_cost(x0, segments_P, a, r, s), 1
     D = np.vstack([np.eye(3), -np.eye(3)])
     while evals + len(D) <= max_evals and h.max() > XATOL:
@@ -171,11 +175,38 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
         x, n = direct_search(x, segments_P, angles[idx], r_all[idx], final_scale, max_evals,
                              search)
         evals += n
-    # Gauss-Newton with Cauchy weights on the beams the model explains
     idx = sector(segments_P, Pose2(*x), angles, usable)
-    dtheta = float(np.median(np.diff(angles))) if len(angles) > 1 else 0.0
+    dtheta = beam_spacing(angles)
     a, r = angles[idx], r_all[idx]
-    n_in = 0
+    if kernels.ENABLED:
+        x, n_in, JtJ, steps = kernels.gauss_newton(_f64(segments_P), _f64(a), _f64(r), x,
+                                                   final_scale, dtheta, gn_iterations)
+        info = kernels.silhouette_information(_f64(segments_P), *x, dtheta, SILHOUETTE_STEP)
+    else:
+        x, n_in, JtJ, steps = _gauss_newton(segments_P, a, r, x, final_scale, dtheta,
+                                            gn_iterations)
+        info = silhouette_information(segments_P, Pose2(*x), angles)
+    evals += steps
+    if n_in >= 3 and JtJ is not None:
+        info = info + JtJ / max(range_sigma, 1e-4) ** 2  # floor: noise-free inputs
+    if np.linalg.cond(info) < 1e12:
+        cov = np.linalg.inv(info)
+    else:
+        cov = np.full((3, 3), np.nan)  # unobservable from this scan
+    cost = robust_cost(x, segments_P, a, r, final_scale) if len(a) else 1.0
+    return FitResult(Pose2(*x), cov, cost, len(idx), n_in, evals)
+
+
+SILHOUETTE_STEP = 0.05  # m, silhouette_information's default depth step
+
+
+def _gauss_newton(segments_P: np.ndarray, a: np.ndarray, r: np.ndarray, x: np.ndarray,
+                  final_scale: float, dtheta: float, gn_iterations: int
+                  ) -> tuple[np.ndarray, int, np.ndarray | None, int]:
+    """Gauss-Newton with Cauchy weights on the beams (angles ``a``, ranges ``r``) the model
+    explains, from pose x: (pose, inlier beams, J^T J of the last step's inliers or None,
+    steps). The numpy reference of ``kernels.gauss_newton``."""
+    n_in, steps = 0, 0
     J = np.zeros((0, 3))
     ok = np.zeros(len(a), dtype=bool)
     for it in range(gn_iterations):
@@ -203,16 +234,8 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
         # the direct search put them
         dx = np.linalg.lstsq(J * sw[:, None], sw * e[ok], rcond=1e-9)[0]
         x = x + dx
-        evals += 1
+        steps += 1
         if np.all(np.abs(dx) < [1e-5, 1e-5, 1e-6]):
             break
     x[2] = float(wrap_angle(x[2]))
-    info = silhouette_information(segments_P, Pose2(*x), angles)
-    if n_in >= 3 and len(J):
-        info = info + J.T @ J / max(range_sigma, 1e-4) ** 2  # floor: noise-free inputs
-    if np.linalg.cond(info) < 1e12:
-        cov = np.linalg.inv(info)
-    else:
-        cov = np.full((3, 3), np.nan)  # unobservable from this scan
-    cost = robust_cost(x, segments_P, a, r, final_scale) if len(a) else 1.0
-    return FitResult(Pose2(*x), cov, cost, len(idx), n_in, evals)
+    return x, n_in, (J.T @ J if len(J) else None), steps

@@ -32,6 +32,23 @@ def predicted_ranges(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray
     return predicted_ranges_numpy(segments_P, X_LP, angles)
 
 
+_SPACINGS: dict[bytes, float] = {}  # angles' bytes -> beam spacing; a scanner has one
+
+
+def beam_spacing(angles: np.ndarray) -> float:
+    """Median beam spacing (rad) of ``angles`` (0 for fewer than two), memoized on the exact
+    array contents (the fit asks for it tens of times per scan)."""
+    a = np.ascontiguousarray(angles, dtype=np.float64)
+    key = a.tobytes()
+    d = _SPACINGS.get(key)
+    if d is None:
+        d = float(np.median(np.diff(a))) if len(a) > 1 else 0.0
+        if len(_SPACINGS) > 64:
+            _SPACINGS.clear()
+        _SPACINGS[key] = d
+    return d
+
+
 def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
@@ -141,7 +158,7 @@ def silhouette_corners(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray,
     one corner), the gradients of their bearings in L with respect to the pose (n, 3: x, y,
     yaw of X_LP) and to their position in L (n, 2), and the information weight 12 / dtheta^2
     of a bearing (rad^-2). None when there are none."""
-    dtheta = float(np.median(np.diff(angles))) if len(angles) > 1 else 0.0
+    dtheta = beam_spacing(angles)
     if dtheta <= 0:
         return None
     corners_P = segments_P[:, 0]
@@ -182,7 +199,11 @@ def silhouette_information(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarr
 
 def sector(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray, valid: np.ndarray,
            margin: float = np.radians(3.0)) -> np.ndarray:
-    """Indices of the beams (valid or no-return) that can see the pallet near X_LP."""
+    """Indices of the beams (valid or no-return) that can see the pallet near X_LP (the
+    compiled kernel when available, same arithmetic)."""
+    if kernels.ENABLED:
+        return kernels.sector(_f64(segments_P), X_LP.x, X_LP.y, X_LP.yaw, _f64(angles), valid,
+                              margin)
     corners = segments_in_L(segments_P, X_LP).reshape(-1, 2)
     a = np.arctan2(corners[:, 1], corners[:, 0])
     mid = np.arctan2(np.sin(a).mean(), np.cos(a).mean())

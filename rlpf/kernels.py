@@ -104,6 +104,168 @@ def _costs_grid(segs, poses, angles, ranges, s, out):
             out[d, k] = _robust(ranges, rh, s)
 
 
+@_jit
+def _wrap(a):
+    """``models.frames.wrap_angle`` of one angle: [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@_jit
+def _sector(segs, x, y, yaw, angles, valid, margin):
+    """``rlpf.geometry.sector``: indices of the beams (``valid``) that can see the block
+    outlines ``segs`` (in P) at pose (x, y, yaw), ``margin`` rad either side."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    m = segs.shape[0]
+    a = np.empty(2 * m)
+    for j in range(m):
+        for k in range(2):
+            px, py = segs[j, k, 0], segs[j, k, 1]
+            a[2 * j + k] = np.arctan2(px * s + py * c + y, px * c + py * (-s) + x)
+    mid = np.arctan2(np.sin(a).mean(), np.cos(a).mean())
+    lo, hi = np.inf, -np.inf
+    for i in range(a.shape[0]):
+        rel = _wrap(a[i] - mid)
+        lo, hi = min(lo, rel), max(hi, rel)
+    lo, hi = mid + lo - margin - mid, mid + hi + margin - mid
+    out = np.empty(angles.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(angles.shape[0]):
+        rb = _wrap(angles[i] - mid)
+        if rb >= lo and rb <= hi and valid[i]:
+            out[n] = i
+            n += 1
+    return out[:n]
+
+
+@_jit
+def _compass(segs, x0, angles, meas, s, h0, max_evals, xatol, fatol):
+    """``rlpf.fit.direct_search``'s compass search (same steps, order and tests): the pose and
+    the cost evaluations used."""
+    n = angles.shape[0]
+    rh = np.empty(n)
+    hit = np.empty(n, dtype=np.int64)
+    x, h = x0.copy(), h0.copy()
+    _ranges(segs, x[0], x[1], x[2], angles, rh, hit)
+    f, evals = _robust(meas, rh, s), 1
+    p, best_p = np.empty(3), np.empty(3)
+    while evals + 6 <= max_evals and h.max() > xatol:
+        best = np.inf
+        first = True
+        for j in range(6):
+            p[:] = x
+            k = j % 3
+            p[k] = x[k] + (1.0 if j < 3 else -1.0) * h[k]
+            _ranges(segs, p[0], p[1], p[2], angles, rh, hit)
+            cj = _robust(meas, rh, s)
+            if first or cj < best:  # np.argmin: the first of equals
+                best, best_p[:], first = cj, p, False
+        evals += 6
+        if best < f - fatol * 1e-3:
+            x[:], f = best_p, best
+        else:
+            h = h / 2
+    return x, evals
+
+
+@_jit
+def _jacobian_rows(segs, x, y, yaw, angles, hit, J):
+    """``rlpf.geometry.range_jacobian`` into J (n, 3): d r_hat / d (x, y, yaw)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    for i in range(hit.shape[0]):
+        j = hit[i]
+        ex, ey = segs[j, 1, 0] - segs[j, 0, 0], segs[j, 1, 1] - segs[j, 0, 1]
+        norm = np.sqrt(ex * ex + ey * ey)
+        npx, npy = ey / norm, -ex / norm
+        cp = npx * segs[j, 0, 0] + npy * segs[j, 0, 1]
+        nx, ny = npx * c + npy * (-s), npx * s + npy * c
+        dnx, dny = -ny, nx
+        cl = cp + (nx * x + ny * y)
+        dx, dy = np.cos(angles[i]), np.sin(angles[i])
+        nd = nx * dx + ny * dy
+        dnd = dnx * dx + dny * dy
+        dc = dnx * x + dny * y
+        J[i, 0] = nx / nd
+        J[i, 1] = ny / nd
+        J[i, 2] = (dc * nd - cl * dnd) / nd ** 2
+
+
+@_jit
+def _gauss_newton(segs, a, r, x0, final_scale, dtheta, iterations):
+    """``rlpf.fit.refine``'s Gauss-Newton stage: (pose, inlier beams, J^T J of the last step's
+    inliers, whether there was one, steps taken)."""
+    n = a.shape[0]
+    x = x0.copy()
+    rh, hit = np.empty(n), np.empty(n, dtype=np.int64)
+    rl, hl = np.empty(n), np.empty(n, dtype=np.int64)
+    ok = np.zeros(n, dtype=np.bool_)
+    JtJ = np.zeros((3, 3))
+    have_j, n_in, steps = False, 0, 0
+    for it in range(iterations):
+        _ranges(segs, x[0], x[1], x[2], a, rh, hit)
+        e = r - rh
+        if it < 2:  # choose the inlier beams: finite, near, footprint core on one segment
+            for i in range(n):
+                ok[i] = np.isfinite(rh[i]) and np.isfinite(r[i]) and abs(e[i]) < final_scale
+            _ranges(segs, x[0], x[1], x[2], a - 0.25 * dtheta, rl, hl)
+            for i in range(n):
+                ok[i] = ok[i] and hl[i] == hit[i]
+            _ranges(segs, x[0], x[1], x[2], a + 0.25 * dtheta, rl, hl)
+            for i in range(n):
+                ok[i] = ok[i] and hl[i] == hit[i]
+        else:
+            for i in range(n):
+                ok[i] = ok[i] and np.isfinite(rh[i])
+        n_in = int(ok.sum())
+        if n_in < 4:
+            break
+        sel = np.flatnonzero(ok)
+        J = np.empty((n_in, 3))
+        _jacobian_rows(segs, x[0], x[1], x[2], a[sel], hit[sel], J)
+        es = e[sel]
+        sw = np.sqrt(1.0 / (1.0 + (es / final_scale) ** 2)) if it < 2 else np.ones(n_in)
+        A = np.ascontiguousarray(J * sw.reshape(-1, 1))
+        dx = np.linalg.lstsq(A, sw * es, 1e-9)[0]
+        x = x + dx
+        JtJ, have_j, steps = J.T @ J, True, steps + 1
+        if abs(dx[0]) < 1e-5 and abs(dx[1]) < 1e-5 and abs(dx[2]) < 1e-6:
+            break
+    x[2] = _wrap(x[2])
+    return x, n_in, JtJ, have_j, steps
+
+
+@_jit
+def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
+    """``rlpf.geometry.silhouette_information`` (3x3) with the beam spacing ``dtheta``."""
+    info = np.zeros((3, 3))
+    if dtheta <= 0:
+        return info
+    c, s = np.cos(yaw), np.sin(yaw)
+    m = segs.shape[0]
+    px, py, phi = np.empty(m), np.empty(m), np.empty(m)
+    for j in range(m):
+        qx, qy = segs[j, 0, 0], segs[j, 0, 1]
+        px[j], py[j] = qx * c + qy * (-s) + x, qx * s + qy * c + y
+        phi[j] = np.arctan2(py[j], px[j])
+    lo, hi = np.empty(m), np.empty(m)
+    hit = np.empty(m, dtype=np.int64)
+    _ranges(segs, x, y, yaw, phi - 1e-4, lo, hit)
+    _ranges(segs, x, y, yaw, phi + 1e-4, hi, hit)
+    g = np.empty(3)
+    for j in range(m):
+        rj = np.hypot(px[j], py[j])
+        near, far = min(lo[j], hi[j]), max(lo[j], hi[j])
+        if not (abs(near - rj) < 1e-3 and far > rj + depth_step):
+            continue
+        r2 = rj ** 2
+        qx, qy = px[j] - x, py[j] - y
+        g[0], g[1] = -py[j] / r2, px[j] / r2
+        g[2] = (py[j] * qy + px[j] * qx) / r2
+        for u in range(3):
+            for v in range(3):
+                info[u, v] += g[u] * g[v]
+    return info * (12.0 / dtheta ** 2)
+
+
 def ranges(segs: np.ndarray, x: float, y: float, yaw: float, angles: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
     """Compiled ``predicted_ranges``: (ranges (n,), hit segment (n,), -1 for none)."""
@@ -151,3 +313,36 @@ def disabled() -> Iterator[None]:
         yield
     finally:
         ENABLED = was
+
+
+def sector(segs: np.ndarray, x: float, y: float, yaw: float, angles: np.ndarray,
+           valid: np.ndarray, margin: float) -> np.ndarray:
+    """Compiled ``rlpf.geometry.sector``."""
+    return _sector(segs, float(x), float(y), float(yaw), angles,
+                   np.ascontiguousarray(valid, dtype=np.bool_), float(margin))
+
+
+def compass(segs: np.ndarray, x0: np.ndarray, angles: np.ndarray, meas: np.ndarray, s: float,
+            h0: np.ndarray, max_evals: int, xatol: float, fatol: float) -> tuple[np.ndarray, int]:
+    """Compiled compass search of ``rlpf.fit.direct_search``: (pose, evaluations)."""
+    x, n = _compass(segs, np.asarray(x0, dtype=np.float64), angles, meas, float(s),
+                    np.asarray(h0, dtype=np.float64), int(max_evals), float(xatol),
+                    float(fatol))
+    return x, int(n)
+
+
+def gauss_newton(segs: np.ndarray, a: np.ndarray, r: np.ndarray, x0: np.ndarray,
+                 final_scale: float, dtheta: float, iterations: int):
+    """Compiled Gauss-Newton stage of ``rlpf.fit.refine``: (pose, inliers, J^T J or None,
+    steps)."""
+    x, n_in, JtJ, have_j, steps = _gauss_newton(segs, a, r, np.asarray(x0, dtype=np.float64),
+                                                float(final_scale), float(dtheta),
+                                                int(iterations))
+    return x, int(n_in), (JtJ if have_j else None), int(steps)
+
+
+def silhouette_information(segs: np.ndarray, x: float, y: float, yaw: float, dtheta: float,
+                           depth_step: float) -> np.ndarray:
+    """Compiled ``rlpf.geometry.silhouette_information`` (3x3)."""
+    return _silhouette_information(segs, float(x), float(y), float(yaw), float(dtheta),
+                                   float(depth_step))

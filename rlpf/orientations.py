@@ -49,11 +49,9 @@ def split_segments(t: np.ndarray, gap: float, min_points: int = 2
     """Runs of sorted positions t separated by more than ``gap``: (t0, t1, member order)."""
     order = np.argsort(t)
     ts = t[order]
-    cuts = np.flatnonzero(np.diff(ts) > gap) + 1
-    starts = np.r_[0, cuts]
-    ends = np.r_[cuts, len(ts)]
-    return [(float(ts[a]), float(ts[b - 1]), order[a:b])
-            for a, b in zip(starts, ends, strict=True) if b - a >= min_points]
+    cuts = (np.flatnonzero(np.diff(ts) > gap) + 1).tolist()
+    bounds = zip([0, *cuts], [*cuts, len(ts)], strict=True)
+    return [(float(ts[a]), float(ts[b - 1]), order[a:b]) for a, b in bounds if b - a >= min_points]
 
 
 def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float = 0.5,
@@ -99,7 +97,7 @@ def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float =
         ang = float(np.arctan2(n[1], n[0]))
         on = np.flatnonzero(near[:, j])
         # non-maximum suppression: a line sharing most of its points with a stronger one
-        if any(np.count_nonzero(taken[on, i]) > 0.5 * len(on) for i in range(len(kept))):
+        if kept and (np.count_nonzero(taken[on, :len(kept)], axis=0) > 0.5 * len(on)).any():
             continue
         # the accumulator bin is coarse (1 deg): refine the line on its points by a robust
         # least-squares fit (cv2.fitLine, Huber), then take its points again
@@ -129,7 +127,8 @@ def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float =
 
 
 def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spacing: float,
-                          link: float, min_front_width: float, accept=None) -> list[FaceLine]:
+                          link: float, min_front_width: float, accept=None,
+                          cache: dict | None = None) -> list[FaceLine]:
     """Candidate lines generated per cluster of points, not ranked globally (a pallet's face
     must not lose to the walls and the clutter of a warehouse).
 
@@ -139,7 +138,9 @@ def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spac
     spread a face over several bins) and a vote threshold from the beam spacing at its range:
     ``EXPECTED_VOTE_SHARE`` of the points a face of ``min_front_width`` (m) seen head-on gives
     (at least ``MIN_VOTES``, at most ``cfg.hough_min_votes``). At most ``cfg.lines_per_cluster``
-    lines per cluster and ``cfg.hough_max_lines`` in all. ``cfg``: a FinderConfig."""
+    lines per cluster and ``cfg.hough_max_lines`` in all. ``cfg``: a FinderConfig.
+    ``cache``: a dict kept across calls on points of one scan with the same ``accept`` (the
+    finder's passes): a cluster of the very same points is not transformed again."""
     n = len(points)
     if n < 2 * cfg.min_segments:
         return []
@@ -158,11 +159,17 @@ def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spac
         spacing = max(float(np.median(dist[idx])) * beam_spacing, res)
         votes = int(np.clip(EXPECTED_VOTE_SHARE * min_front_width / spacing, MIN_VOTES,
                             cfg.hough_min_votes))
-        lo, hi = pc.min(axis=0) - 3 * res, pc.max(axis=0) + 3 * res
-        grid, _ = pixelize(pc, res, (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1])))
-        lines = find_face_lines(grid, pc, cfg.hough_theta_step_deg, votes, cfg.lines_per_cluster,
-                                cfg.line_tolerance, cfg.segment_gap, cfg.min_segments, accept,
-                                rho_step=rho)
+        key = pc.tobytes()
+        lines = None if cache is None else cache.get(key)
+        if lines is None:
+            lo, hi = pc.min(axis=0) - 3 * res, pc.max(axis=0) + 3 * res
+            grid, _ = pixelize(pc, res, (float(lo[0]), float(hi[0])),
+                               (float(lo[1]), float(hi[1])))
+            lines = find_face_lines(grid, pc, cfg.hough_theta_step_deg, votes,
+                                    cfg.lines_per_cluster, cfg.line_tolerance, cfg.segment_gap,
+                                    cfg.min_segments, accept, rho_step=rho)
+            if cache is not None:
+                cache[key] = lines
         for ln in lines:
             out.append(FaceLine(ln.normal_angle, ln.c, ln.votes, idx[ln.point_indices],
                                 ln.segments))

@@ -18,6 +18,7 @@ breaks; it carries no evidence either way.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,13 @@ from scipy.spatial import cKDTree
 
 from models.frames import Pose2, wrap_angle
 from models.pallet import PalletModel, rectangles_to_segments
-from rlpf.geometry import point_segment_distance, predicted_ranges, sector, segments_in_L
+from rlpf.geometry import (
+    beam_spacing,
+    point_segment_distance,
+    predicted_ranges,
+    sector,
+    segments_in_L,
+)
 
 
 @dataclass(frozen=True)
@@ -47,7 +54,7 @@ def percentage_of_coupled_points(segments_P: np.ndarray, X_LP: Pose2, angles: np
     """PCP of the pallet at X_LP against the real points indexed by ``tree``; ``angles`` are
     the scan's beam angles (rad, evenly spaced), ``noise_distance`` the range allowance (m) and
     ``footprint`` the beam's full width (rad, the scanner's beam divergence)."""
-    dtheta = float(np.median(np.diff(angles))) if len(angles) > 1 else 0.0
+    dtheta = beam_spacing(angles)
     angles = angles[sector(segments_P, X_LP, angles, np.ones(len(angles), dtype=bool))]
     rh, hit = predicted_ranges(segments_P, X_LP, angles)
     ok = np.isfinite(rh) & (rh <= range_max)
@@ -107,11 +114,19 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
         reach = (b.z[0] <= z_hi) & (b.z[1] >= z_lo)
         if not reach.any():
             continue
-        d = point_segment_distance(p_P[idx], rectangles_to_segments([[*b.x, *b.y]]))
+        d = point_segment_distance(p_P[idx], _box_outline(*b.x, *b.y))
         on_board |= reach & (d <= distance)
     out[idx[~on_board]] = True
     boards[idx[on_board]] = True
     return out, boards
+
+
+@functools.lru_cache(maxsize=256)
+def _box_outline(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+    """Outline segments (4, 2, 2) of a plan rectangle (shared: not to be written to)."""
+    segs = rectangles_to_segments([[x0, x1, y0, y1]])
+    segs.flags.writeable = False
+    return segs
 
 
 def corridor_points(X_LP: Pose2, points_L: np.ndarray, model: PalletModel, length: float,

@@ -66,3 +66,40 @@ def test_affine_outlines_equal_direct(name):
         d = {k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED}
         direct = space._direct_segments(_key(d))
         np.testing.assert_allclose(space.segments(_key(d)), direct, rtol=0, atol=1e-12)
+
+
+def _scan_of(X: Pose2, seed: int):
+    """A noisy synthetic scan (S300-like 0.5 deg beams) of the family's nominal outline at X,
+    a wall behind it."""
+    rng = np.random.default_rng(seed)
+    a = np.radians(np.arange(-60.0, 60.0, 0.5))
+    r = predicted_ranges_numpy(SPACE.segments(()), X, a)[0]
+    r = np.where(np.isfinite(r), r, 6.0) + rng.normal(0.0, 0.01, len(a))
+    r[rng.random(len(a)) < 0.05] = np.inf
+    return a, r
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_refine_equals_numpy(seed):
+    """The compiled refine (sector, compass search, Gauss-Newton, silhouette information)
+    lands where the numpy reference does, with the same inliers and covariance."""
+    from rlpf.fit import refine
+    from rlpf.geometry import sector
+
+    rng = np.random.default_rng(100 + seed)
+    X = Pose2(rng.uniform(1.5, 4.0), rng.uniform(-1.0, 1.0), rng.uniform(-0.4, 0.4))
+    a, r = _scan_of(X, seed)
+    segs = SPACE.segments(())
+    X0 = X @ Pose2(0.02, -0.03, np.radians(1.5))
+    fast = refine(segs, r, a, X0, 0.01, coarse_scales=(), final_scale=0.03)
+    valid = np.isfinite(r)
+    s1 = sector(segs, X, a, valid)
+    with kernels.disabled():
+        ref = refine(segs, r, a, X0, 0.01, coarse_scales=(), final_scale=0.03)
+        s2 = sector(segs, X, a, valid)
+    assert np.array_equal(s1, s2) and len(s1) > 10
+    np.testing.assert_allclose(fast.X_LP.to_array(), ref.X_LP.to_array(), rtol=0, atol=1e-9)
+    assert (fast.n_inliers, fast.n_beams, fast.evaluations) == (
+        ref.n_inliers, ref.n_beams, ref.evaluations)
+    np.testing.assert_allclose(fast.covariance, ref.covariance, rtol=1e-7, atol=1e-14)
+    assert abs(fast.X_LP.x - X.x) < 0.02 and abs(fast.X_LP.yaw - X.yaw) < np.radians(1.0)

@@ -243,3 +243,32 @@ def test_culled_pallet_caster_agrees_with_the_shared_ray_caster():
         np.testing.assert_array_equal(np.isfinite(r0), np.isfinite(r1))
         np.testing.assert_allclose(r0[np.isfinite(r0)], r1[np.isfinite(r1)], rtol=1e-12)
         np.testing.assert_array_equal(h0, h1)
+
+
+def test_line_cache_gives_the_same_lines_without_a_new_transform(monkeypatch):
+    """The finder's passes share a per-scan cache of clusters' lines: a cluster of the very
+    same points gives the very same lines, and is not Hough-transformed again."""
+    import rlpf.orientations as ori
+    from rlpf.orientations import find_face_lines_local
+
+    spec = load_scanner("s300")
+    sc = Scene("cache", [PalletInstance("epal-800", Pose2(2.5, 0.2, 0.1))],
+               [box("wall", 5.0, 0, 0, 0.2, 8, 2)])
+    r, _ = sc.scan(spec, np.random.default_rng(3))
+    pts, _ = LaserScan.from_spec(spec, r).points()
+    cfg = FinderConfig()
+    calls = []
+    real = ori.find_face_lines
+    monkeypatch.setattr(ori, "find_face_lines", lambda *a, **k: calls.append(1) or real(*a, **k))
+    args = (pts, cfg, spec.noise.range_sigma, spec.angle_increment, 0.5, 0.3)
+    plain = find_face_lines_local(*args)
+    n_plain, cache = len(calls), {}
+    first = find_face_lines_local(*args, cache=cache)
+    again = find_face_lines_local(*args, cache=cache)
+    assert len(calls) == 2 * n_plain > 0  # the cached call transformed nothing
+    for x, y in ((plain, first), (first, again)):
+        assert [(ln.normal_angle, ln.c, ln.votes, ln.segments) for ln in x] == [
+            (ln.normal_angle, ln.c, ln.votes, ln.segments) for ln in y]
+        assert all(np.array_equal(u.point_indices, v.point_indices)
+                   for u, v in zip(x, y, strict=True))
+    assert any(abs(ln.c - 2.5) < 0.2 for ln in plain)
