@@ -38,13 +38,15 @@ def trial(seed: int, param_error: float = 0.2) -> dict:
     The runner and the record are the campaign's (:mod:`sim.campaign.trial`)."""
     from sim.campaign.trial import bench_record, crash_record, run_docking
 
+    c0 = time.process_time()
     try:
         sc, cls, res, _ = run_docking("docking-bench", seed, param_error=param_error)
     except Exception as e:  # noqa: BLE001 -- a crash is a failed trial, reported
         from sim.closed_loop.scenario import bench_class
 
         return crash_record(seed, bench_class(seed), f"bench trial {seed}", e)
-    return bench_record(seed, cls, sc, res)
+    # the worker's CPU time for the whole trial (scenario, diagram, run, judging)
+    return {**bench_record(seed, cls, sc, res), "cpu_s": time.process_time() - c0}
 
 
 def catalogue_trial(name: str, seed: int = 0, param_error: float = 0.1) -> dict:
@@ -189,6 +191,7 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
              f"{sum(r.get('sim_time', 0.0) for r in rows):.0f} s in "
              f"{sum(r.get('wall', 0.0) for r in rows):.0f} s of worker wall time "
              f"({wall:.0f} s elapsed, {workers} workers)")
+    throughput_table(rows, wall, workers)
     bad = [r for r in rows if r["verdict"] != "DOCKED"]
     if bad:
         table("Not docked", ["seed", "class", "verdict", "line"],
@@ -200,6 +203,25 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
                      "--param-error 0.2")
     write_json(out, {"trials": rows, "success_rate": 100.0 * len(ok) / max(n, 1),
                      "elapsed_s": wall})
+
+
+def throughput_table(rows: list[dict], wall: float, workers: int) -> None:
+    """Trials and dockings per minute of this run (elapsed), and per CPU time: this
+    machine's figures (shared, noisy), not reproducible."""
+    cpu = np.array([r["cpu_s"] for r in rows if "cpu_s" in r], dtype=float)
+    docked = sum(r["verdict"] == "DOCKED" for r in rows)
+    per_min = 60.0 / wall if wall > 0 and np.isfinite(wall) else float("nan")
+    table("Throughput (this machine)", ["quantity", "value"], [
+        ["trials / docked", f"{len(rows)} / {docked}"],
+        ["elapsed (s)", f"{wall:.0f}"],
+        ["trials per minute (elapsed)", f"{len(rows) * per_min:.1f}"],
+        ["dockings per minute (elapsed)", f"{docked * per_min:.1f}"],
+        ["CPU per trial, median / mean (s)", f"{pct(cpu, 50):.2f} / "
+         f"{cpu.mean() if cpu.size else float('nan'):.2f}"],
+        [f"trials per minute on {workers} free cores (from the mean CPU)",
+         f"{60.0 * workers / cpu.mean() if cpu.size else float('nan'):.1f}"]],
+        note=f"{workers} worker processes; goal (issue 15): >= 60 dockings per minute on "
+             f"this 2-core machine")
 
 
 def report_partial(path: str) -> None:

@@ -39,17 +39,32 @@ def add_scan(cells: np.ndarray, scan, X_VL: Pose2) -> np.ndarray:
     t = float(scan.stamp)
     cells = cells[cells[:, 3] > t - MEMORY] if len(cells) else cells
     X_OL = Pose2.from_array(scan.meta["X_OV"]) @ X_VL
-    new = np.unique(np.floor((X_OL @ pts_L) / CELL), axis=0)
+    new = _cell_rows(np.unique(_cell_keys(np.floor((X_OL @ pts_L) / CELL))))
     new = np.c_[new, np.ones(len(new)), np.full(len(new), t)]
     both = np.concatenate([cells, new]) if len(cells) else new
-    keys, inv = np.unique(both[:, :2], axis=0, return_inverse=True)
+    keys, inv = np.unique(_cell_keys(both[:, :2]), return_inverse=True)
     inv = inv.ravel()
     last = np.full(len(keys), -np.inf)
     np.maximum.at(last, inv, both[:, 3])
-    out = np.c_[keys, np.bincount(inv, weights=both[:, 2]), last]
+    out = np.c_[_cell_rows(keys), np.bincount(inv, weights=both[:, 2]), last]
     if len(out) > MAX_CELLS:
         out = out[np.argsort(-out[:, 2], kind="stable")[:MAX_CELLS]]
     return out
+
+
+_KEY_OFFSET = 1 << 30  # cell indices within +-2^30 (+-5e7 m at 5 cm): keys < 2^63
+
+
+def _cell_keys(ij: np.ndarray) -> np.ndarray:
+    """One int64 per cell (k, 2: float cell indices x, y), ordered as the rows (x, then y):
+    a 1-D unique instead of numpy's slower row-wise one, the same cells in the same order."""
+    i = ij.astype(np.int64) + _KEY_OFFSET
+    return (i[:, 0] << 32) | i[:, 1]
+
+
+def _cell_rows(keys: np.ndarray) -> np.ndarray:
+    """The cell indices (k, 2, float) of :func:`_cell_keys`' keys."""
+    return np.c_[(keys >> 32) - _KEY_OFFSET, (keys & 0xFFFFFFFF) - _KEY_OFFSET].astype(float)
 
 
 def footprint_boxes(spec: VehicleSpec, margin: float) -> list[tuple[str, np.ndarray]]:
@@ -85,17 +100,23 @@ def first_hit(points: np.ndarray, poses: np.ndarray,
               boxes: list[tuple[str, np.ndarray]]) -> tuple[int, str, np.ndarray] | None:
     """(pose index, part, point) of the first pose (n, 3: x, y, yaw in O) whose footprint
     ``boxes`` holds one of ``points``, or None."""
-    if not len(points):
+    if not len(points) or not len(poses):
         return None
-    for k, (x, y, yaw) in enumerate(poses):
-        c, s = np.cos(yaw), np.sin(yaw)
-        d = points - np.array([x, y])
-        xv, yv = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-        for name, (x0, x1, y0, y1) in boxes:
-            inside = (xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
-            if inside.any():
-                return k, name, points[int(np.argmax(inside))]
-    return None
+    # every pose against every point at once (n poses x m points), the same arithmetic as
+    # one pose at a time
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    dx = points[None, :, 0] - poses[:, 0, None]
+    dy = points[None, :, 1] - poses[:, 1, None]
+    xv, yv = c * dx + s * dy, -s * dx + c * dy
+    inside = np.stack([(xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
+                       for _, (x0, x1, y0, y1) in boxes])  # (boxes, poses, points)
+    hit = inside.any(axis=2)  # (boxes, poses)
+    poses_hit = np.flatnonzero(hit.any(axis=0))
+    if not len(poses_hit):
+        return None
+    k = int(poses_hit[0])
+    b = int(np.argmax(hit[:, k]))
+    return k, boxes[b][0], points[int(np.argmax(inside[b, k]))]
 
 
 def swept_poses(traj, tau: float, X_OE: Pose2, X_OD: Pose2, step: float = 0.1) -> np.ndarray:

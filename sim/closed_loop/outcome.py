@@ -201,12 +201,18 @@ def first_contact(scene: Scene, spec: VehicleSpec, times: np.ndarray,
     forks = spec.fork_polygons()
     parts = [("body", body, False)] + [(f"fork{i}", f, True) for i, f in enumerate(forks)]
     r_truck = float(np.max(np.hypot(*np.concatenate([body] + forks).T)))
-    for t, z in zip(times, states, strict=True):
+    if not obs:
+        return None
+    centres = np.array([o.centre for o in obs], dtype=float).reshape(-1, 2)
+    reach = np.array([o.radius for o in obs], dtype=float) + r_truck
+    states = np.asarray(states, dtype=float)
+    # (samples, obstacles): within reach of the truck's circle (all samples at once)
+    within = np.hypot(centres[None, :, 0] - states[:, X, None],
+                      centres[None, :, 1] - states[:, Y, None]) < reach[None, :]
+    for k in np.flatnonzero(within.any(axis=1)):
+        t, z = times[k], states[k]
         X_WV = Pose2(z[X], z[Y], z[PSI])
-        p = X_WV.translation()
-        near = [o for o in obs if np.hypot(*(o.centre - p)) < o.radius + r_truck]
-        if not near:
-            continue
+        near = [obs[j] for j in np.flatnonzero(within[k])]
         for name, poly_V, is_fork in parts:
             poly = X_WV @ poly_V
             for o in near:
