@@ -224,7 +224,18 @@ class ForkliftPlant(LeafSystem):
 
             k = kernels()
             if k is not None:
-                self._kernel, self._prm = k, k.params_vector(params)
+                import ctypes
+
+                # the kernel's rlpf_f called on fixed buffers by raw pointer: numpy's
+                # ndpointer checks and .ctypes lookups cost ~30 us a call, the evaluation
+                # itself ~2 us. The buffers are scratch of one evaluation (written before
+                # each call, read right after: no state; one simulation at a time per plant)
+                self._kernel = ctypes.CDLL(str(k.path)).rlpf_f
+                self._kernel.restype = None
+                self._kernel.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 3
+                self._prm = k.params_vector(params)
+                self._y, self._f = np.zeros(NX + NU), np.zeros(NX + 1)  # (f: dz/dt, ds/dt)
+                self._ptrs = (self._y.ctypes.data, self._prm.ctypes.data, self._f.ctypes.data)
         self.DeclareContinuousState(NX)
         self._command = self.DeclareVectorInputPort("command", NU)
         self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
@@ -238,7 +249,9 @@ class ForkliftPlant(LeafSystem):
         z = context.get_continuous_state_vector().CopyToVector()
         w = self._command.Eval(context)
         if self._kernel is not None:
-            dz = self._kernel.f(np.concatenate((z, w))[None], self._prm)[0, :NX]
+            self._y[:NX], self._y[NX:] = z, w
+            self._kernel(1, *self._ptrs)
+            dz = self._f[:NX]
         else:
             dz = vehicle_dynamics(z, w, self.params)
         derivatives.get_mutable_vector().SetFromVector(dz)
