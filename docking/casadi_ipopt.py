@@ -40,7 +40,14 @@ _STATUS = {
 # IPOPT options of a cold start: the first barrier parameter (IPOPT's mu_init, default 0.1).
 # Measured on 30 random problems per N (bench ocp's, first kinematic guess): iterations at
 # N = 20 / 40 / 80 from 26 / 26 / 28.5 (0.1) to 17 / 16 / 16.5 (1e-3), same successes
-COLD_OPTIONS = {"mu_init": 1e-3}
+# and the step size of the constraint multipliers (IPOPT's alpha_for_y, default "primal"):
+# "min-dual-infeas", the step that minimizes the dual infeasibility. From the kinematic guess
+# the multipliers start far off, the Lagrangian Hessian is then indefinite and the inertia
+# correction adds up to 1e3 to its diagonal for tens of iterations (short, gradient-like
+# steps). Measured on bench ocp's default cold path at N = 40 (30 problems, seed 1040):
+# iterations sum 774 -> 534, max 129 -> 59, the same optima (vs "full" 960, "safer-min-dual-
+# infeas" 570, "dual-and-full" 902; with mu_init 1e-2 670, 1e-4 520)
+COLD_OPTIONS = {"mu_init": 1e-3, "alpha_for_y": "min-dual-infeas"}
 # IPOPT options of a warm start (the multipliers of the last solve, a small barrier parameter)
 WARM_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-6,
                 "warm_start_bound_push": 1e-6, "warm_start_bound_frac": 1e-6,
@@ -132,9 +139,11 @@ class CasadiIpopt:
 
     def prebuild(self, cold_max_iter: int, warm_max_iter: int) -> None:
         """Build the cold and warm IPOPT instances of these budgets now (CasADi derives the
-        Hessian at construction: ~0.5-2 s) rather than in the first solve."""
+        Hessian at construction: ~0.5-2 s) rather than in the first solve; and the cold one of
+        the warm budget (a refinement's solve from the coarse plan, without multipliers)."""
         self._solver(False, int(cold_max_iter), None)
         self._solver(True, int(warm_max_iter), None)
+        self._solver(False, int(warm_max_iter), None)
 
     def export_multipliers(self) -> tuple[np.ndarray, np.ndarray] | None:
         """lam_x (n,), lam_g (m,) of the last converged solve (None: none stored)."""

@@ -142,6 +142,9 @@ UNREACHABLE_CANDIDATES = (PlanStatus.INFEASIBLE, PlanStatus.ITERATION_LIMIT,
 # SNOPT / IPOPT (quasi-Newton) on the MathematicalProgram (``OcpSettings.solver``)
 INTERFACE_METHODS = ("ipm", "ipopt_exact")
 METHODS = (*INTERFACE_METHODS, "nlp")
+# the method of a plan refused before any solver ran (the reachability checks: pallet behind,
+# too close, bad approach angle): no iterations, no solver time
+NO_SOLVER = ""
 # the fastest at equal success, measured by ``bench ocp`` (issue 12; docs/vehicle_model.md):
 # cold, IPOPT with exact Hessians (50 problems per N: 50 / 50 / 50 checked plans at N = 20 /
 # 40 / 80 against the interior point's 48 / 49 / 48, the interior point 1.7-2.0x its CPU
@@ -172,6 +175,8 @@ class SolveOptions:
     #   (None: settings.cold_alternate when ``fallback``, else no: a budgeted call stays in it)
     warm_fallback: bool | None = None  # a failed warm interior-point re-plan solved by IPOPT
     #   warm within what is left of the budgets (None: settings.warm_fallback)
+    restart: bool | None = None  # a failed warm solve restarted from the same guess without
+    #   its multipliers (None: yes; a refinement's is not, see DockingOcp._refined)
 
 
 @dataclass(frozen=True)
@@ -264,6 +269,10 @@ class OcpSettings:
     # a failed cold plan of one solver of the NLP interface is tried with the other (in the
     # deterministic mode, before the NLP fallback; SolveOptions.alternate)
     cold_alternate: bool = True
+    # a cold plan rejected as INACCURATE is refined at once, before the next kinematic guess
+    # (those mostly converge to the same optimum, each for a cold solve's iterations); False:
+    # after every guess, the most accurate of them
+    refine_first: bool = True
     # a warm re-plan the interior point fails (not at its time limit) is solved by IPOPT with
     # exact Hessians from the same shifted guess, within what is left of the call's iteration
     # and time budgets; the plan says so (fallback_status: the interior point's outcome)
@@ -291,7 +300,8 @@ class DockingPlan:
     pallet: Pose2
     start: np.ndarray
     target: Pose2
-    solver: str  # method: "ipm", "snopt", "ipopt" or "ipm+snopt" / "ipm+ipopt" (fallback)
+    solver: str  # method: "ipm", "ipopt_exact", "snopt", "ipopt", "ipm+snopt" / "ipm+ipopt"
+    #   (fallback) or NO_SOLVER (refused by the reachability checks before any solve)
     solve_time: float  # s, wall time of the solve, up to the checked plan (limits, accuracy)
     python_time: float  # s, in the numpy defect/derivative evaluation during the solve
     iterations: int | None = None  # major iterations when the solver reports them
@@ -313,6 +323,7 @@ class DockingPlan:
     fallback_solver_status: SolverStatus | None = None  # the interior point's own outcome
     #   (CONVERGED when its plan failed a check)
     fallback_cpu_time: float = 0.0  # s, CPU of that failed solve (part of cpu_time)
+    refine_tried: bool = False  # an INACCURATE cold plan whose refinement failed already
     _trajectories: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -784,7 +795,7 @@ class DockingOcp:
         levels = st.refine_levels if levels is None else levels
         n_fine = self.N * st.refine_factor
         if (plan.status is not PlanStatus.INACCURATE or req.warm or st.refine_factor < 2
-                or levels < 1 or n_fine > MAX_KNOTS):
+                or levels < 1 or n_fine > MAX_KNOTS or plan.refine_tried):
             return plan
         fine = self._fine_twin()
         fine.set_weights(self.weights)
@@ -794,8 +805,10 @@ class DockingOcp:
         # accuracy check the finer mesh is for)
         fine._last, fine._resume = replace(plan, status=PlanStatus.SUCCESS), None
         fine.forget_multipliers()
-        out = fine.solve(req.z0, req.pallet, warm_start=True,
-                         options=replace(opts, fallback=False))
+        # (within the warm budget, not restarted: a refinement that does not converge from
+        # the coarse plan is dropped, the next kinematic guess is cheaper)
+        out = fine.solve(req.z0, req.pallet, warm_start=True, options=replace(
+            opts, fallback=False, restart=False, max_iter=min(opts.max_iter, st.ipm_max_iter)))
         out.warm = False
         if out.status is PlanStatus.INACCURATE and levels > 1:
             out = fine._refined(out, replace(req, warm=False), opts, levels - 1)
@@ -874,14 +887,14 @@ class DockingOcp:
                                                                   and bool(fallback))
         warm_fb = o.warm_fallback if o.warm_fallback is not None else st.warm_fallback
         return SolveOptions(method, int(max_iter), time_limit, bool(fallback), bool(alternate),
-                            bool(warm_fb))
+                            bool(warm_fb), o.restart is not False)
 
     def _failed_plan(self, status: PlanStatus, reason: str, pal: Pose2, z0: np.ndarray,
                      target: Pose2) -> DockingPlan:
         return DockingPlan(status=status, reason=reason, t=np.zeros(0), z=np.zeros((0, NZ)),
                            w=np.zeros((0, NU)), T=float("nan"), cost={}, pallet=pal, start=z0,
-                           target=target, solver=self.settings.solver, solve_time=0.0,
-                           python_time=0.0, settings=self._settings_dict())
+                           target=target, solver=NO_SOLVER, solve_time=0.0,
+                           python_time=0.0, iterations=0, settings=self._settings_dict())
 
     def _set_bounds(self, z0: np.ndarray, end: np.ndarray, soft: bool) -> np.ndarray:
         """Bounds of the program for this request (path limits, the measured start on knot 0,
@@ -1007,11 +1020,13 @@ class DockingOcp:
         """The interior-point solver once built (None before)."""
         return self._solvers.get("ipm")
 
-    def _attempts(self, warm: bool, kinematic) -> list[tuple[float | None, bool]]:
+    def _attempts(self, warm: bool, kinematic,
+                  restart: bool = True) -> list[tuple[float | None, bool]]:
         """(guess speed fraction or None for x0, restart) of each attempt: warm, x0 then x0
-        restarted; cold, x0 then the slower kinematic guesses (``kinematic`` None: x0 only)."""
+        restarted (if ``restart``); cold, x0 then the slower kinematic guesses (``kinematic``
+        None: x0 only)."""
         if warm:
-            return [(None, False), (None, True)]
+            return [(None, False)] + ([(None, True)] if restart else [])
         return [(None, False)] + [(f, False) for f in (kinematic or ())[1:]]
 
     def _solve_interface(self, opts: SolveOptions, req: _Request, x0: np.ndarray,
@@ -1022,7 +1037,8 @@ class DockingOcp:
         solver = self.interface_solver(opts.method)
         t0, c0 = time.perf_counter(), time.process_time()
         iters, ev_t, lin_t, notes, out, plan, best = 0, 0.0, 0.0, [], None, None, None
-        for k, (frac, restart) in enumerate(self._attempts(req.warm, kinematic)):
+        refined = False
+        for k, (frac, restart) in enumerate(self._attempts(req.warm, kinematic, opts.restart)):
             left = (None if opts.time_limit is None
                     else opts.time_limit - (time.process_time() - c0))
             if k > 0 and ((left is not None and left <= 0.0)
@@ -1045,6 +1061,13 @@ class DockingOcp:
                 if plan.success:
                     break
                 notes.append(f"{label}plan rejected: {plan.reason}")
+                if plan.status is PlanStatus.INACCURATE and self._refine_first(req):
+                    fine = self._refined(plan, req, opts)  # (its iterations: the finer
+                    iters += (fine if fine.success else plan).iterations or 0  # solves')
+                    if fine.success:
+                        plan, refined = fine, True
+                        break
+                    plan.refine_tried = True
                 if plan.status is PlanStatus.INACCURATE and (
                         best is None or sum(plan.end_error_estimate)
                         < sum(best.end_error_estimate)):
@@ -1061,13 +1084,19 @@ class DockingOcp:
         plan.solve_time = time.perf_counter() - t0
         plan.cpu_time = time.process_time() - c0
         plan.solver_status = out.status
-        if plan.success:
-            self._last, self._resume = plan, None
+        if plan.success and not refined:  # (a refined plan's multipliers are not this
+            self._last, self._resume = plan, None  # program's: see _refined)
             self._mult_plan[opts.method] = plan
         elif req.warm:
             self._resume = plan if out.time_limited else None
         self._notes = notes
         return plan
+
+    def _refine_first(self, req: _Request) -> bool:
+        """Whether an INACCURATE plan of this cold request is refined before the next guess."""
+        st = self.settings
+        return (st.refine_first and not req.warm and st.refine_levels >= 1
+                and st.refine_factor >= 2 and self.N * st.refine_factor <= MAX_KNOTS)
 
     def _solve_nlp(self, req: _Request, x0: np.ndarray, prior: DockingPlan | None) -> DockingPlan:
         """Drake's SNOPT / IPOPT (quasi-Newton) on the program, after ``prior`` (a failed plan
@@ -1227,5 +1256,5 @@ def plan_summary(plan: DockingPlan) -> dict:
 
 
 __all__ = ["DockingInputError", "DockingOcp", "DockingPlan", "MEASURED_COLD_METHOD",
-           "MEASURED_WARM_METHOD", "METHODS", "INTERFACE_METHODS", "OcpSettings",
+           "MEASURED_WARM_METHOD", "METHODS", "INTERFACE_METHODS", "NO_SOLVER", "OcpSettings",
            "OcpWeights", "PlanStatus", "SolveOptions", "plan_summary"]

@@ -19,17 +19,31 @@ SHARP_PALLET = Pose2(5.88576595431339, -0.8889462687376937, 0.1864910713797347)
 
 @pytest.mark.slow
 def test_a_manoeuvre_too_sharp_for_n_segments_is_solved_cold_on_2n(spec):
-    ocp = DockingOcp(spec, OcpSettings(knots=20))
-    p = ocp.solve(SHARP_START, SHARP_PALLET, warm_start=False,
-                  options=SolveOptions(method="ipopt_exact", fallback=False, alternate=False))
+    """With every guess tried before a refinement (refine_first off) and IPOPT's default step
+    of the constraint multipliers (alpha_for_y "primal", the cold default before it was
+    measured) the coarse plans and their refinements are inaccurate and the manoeuvre is solved
+    cold on 2N; by default the first inaccurate plan is refined at once, for fewer iterations."""
+    opts = SolveOptions(method="ipopt_exact", fallback=False, alternate=False)
+    ocp = DockingOcp(spec, OcpSettings(knots=20, refine_first=False))
+    ocp.interface_solver("ipopt_exact").options["alpha_for_y"] = "primal"
+    ocp._fine_twin().interface_solver("ipopt_exact").options["alpha_for_y"] = "primal"
+    p = ocp.solve(SHARP_START, SHARP_PALLET, warm_start=False, options=opts)
     assert p.success, p.reason
     assert len(p.t) - 1 >= 40 and "cold on 40 segments after 20" in p.reason
-    assert "inaccurate" in p.reason  # why the coarse plans were rejected
+    assert "collocation error too large" in p.reason  # why the coarse plans were rejected
     chk = simulate_plan(p, ocp.params)
     assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
     # the iterations of every attempt are counted (the closed loop models time from them)
     assert p.iterations > 100
     assert ocp._fine._twin and ocp._last is p  # the next warm start
+    first = DockingOcp(spec, OcpSettings(knots=20))
+    q = first.solve(SHARP_START, SHARP_PALLET, warm_start=False, options=opts)
+    assert q.success and "refined from 20 to 40 segments" in q.reason, q.reason
+    assert len(q.t) - 1 == 40 and first._last is q
+    chk = simulate_plan(q, first.params)
+    assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
+    assert q.iterations < p.iterations  # (the refinement's counted: more than the coarse's)
+    assert q.iterations > int(q.reason.split("(ipopt_exact, ")[1].split(" ")[0])
 
 
 def test_prepare_builds_the_solvers_and_the_finer_twins(spec):
@@ -40,7 +54,8 @@ def test_prepare_builds_the_solvers_and_the_finer_twins(spec):
     assert twin._fine._fine is None  # refine_levels deep, no further
     for o in (ocp, twin, twin._fine):
         assert set(o._solvers) == {"ipm", "ipopt_exact"}
-        assert len(o._solvers["ipopt_exact"]._solvers) == 2  # its cold and warm instances
+        # its cold and warm instances, and the cold one of the warm budget (refinements)
+        assert len(o._solvers["ipopt_exact"]._solvers) == 3
 
 
 def test_only_inaccurate_plans_go_to_the_finer_program(spec):
@@ -51,3 +66,20 @@ def test_only_inaccurate_plans_go_to_the_finer_program(spec):
     assert p.status in (PlanStatus.ITERATION_LIMIT, PlanStatus.UNREACHABLE)
     assert len(p.t) - 1 == 20 and ocp._fine is None
     assert p.iterations <= 3 * len(ocp.settings.cold_guess_speeds)
+
+
+def test_a_request_refused_before_solving_costs_no_modelled_solver_time(spec):
+    """A pallet behind the truck is refused by the reachability checks before any solver runs:
+    no iterations, no solver method; the closed loop models only the plan checks' time (it
+    modelled a SNOPT fallback, 2.9 s, for these: the p99 of plans at standstill)."""
+    from docking.dynamics import VehicleParams
+    from docking.ocp import NO_SOLVER
+    from sim.closed_loop.config import ControllerConfig
+    from sim.closed_loop.planner import DockingPlanner
+
+    cfg = ControllerConfig()
+    planner = DockingPlanner(spec, VehicleParams.from_spec(spec), cfg)
+    res = planner.plan(np.zeros(11), Pose2(-2.0, 0.0, 0.0), warm=False)
+    assert not res.ok and res.status == PlanStatus.PALLET_BEHIND.value
+    assert res.method == NO_SOLVER and res.iterations == 0
+    assert res.model_time == pytest.approx(cfg.plan_check_time)

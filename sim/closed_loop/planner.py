@@ -17,6 +17,7 @@ from docking.dynamics import NX, U, VehicleParams
 from docking.guess import engagement_pose
 from docking.ocp import (
     INTERFACE_METHODS,
+    NO_SOLVER,
     DockingOcp,
     DockingPlan,
     OcpSettings,
@@ -206,8 +207,9 @@ class DockingPlanner:
         the OCP does not report them past the fallback)."""
         if plan is None:
             return 0
-        if plan.iterations is not None and plan.solver in INTERFACE_METHODS:
-            return int(plan.iterations)  # the interface solvers' (IPOPT's count alike)
+        if plan.iterations is not None and plan.solver in (*INTERFACE_METHODS, NO_SOLVER):
+            return int(plan.iterations)  # the interface solvers' (IPOPT's count alike; none
+            # for a plan refused by the reachability checks before any solve)
         st = self.ocp.settings
         return int(st.ipm_cold_max_iter * len(st.cold_guess_speeds))
 
