@@ -86,7 +86,8 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
     that only a grazed board explains.
 
     Contradicting: inside its footprint from the entry-face plane on (0 < x_P < length -
-    distance, |y_P| < width / 2 - distance) and farther than ``distance`` from every block
+    distance, |y_P| < width / 2 + distance: the long sides' line included, where a side seen at
+    a slant shows what stands between the rows) and farther than ``distance`` from every block
     outline, i.e. in the fork pockets or between blocks, which a pallet leaves empty. The scan
     plane is a height band: at range r it may be as low as ``band[0] - r * band[2]`` and as
     high as ``band[1] + r * band[2]`` (m; band[2] = sin of the largest tilt), and a point within
@@ -98,7 +99,7 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
         return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
     p_P = X_LP.inverse() @ points_L
     inside = (p_P[:, 0] > 0.0) & (p_P[:, 0] < model.length - distance) & (
-        np.abs(p_P[:, 1]) < model.width / 2 - distance)
+        np.abs(p_P[:, 1]) < model.width / 2 + distance)
     out, boards = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     if not inside.any():
         return out, boards

@@ -272,3 +272,21 @@ def test_line_cache_gives_the_same_lines_without_a_new_transform(monkeypatch):
         assert all(np.array_equal(u.point_indices, v.point_indices)
                    for u, v in zip(x, y, strict=True))
     assert any(abs(ln.c - 2.5) < 0.2 for ln in plain)
+
+
+def test_points_on_a_long_side_between_the_rows_are_conflicts():
+    """A point on the line of a pallet's long side, between its rows of blocks (where the
+    side of a deeper box would be, seen at a slant), contradicts the pallet; one beyond the
+    side, or on a block's side, does not."""
+    from rlpf.geometry import model_segments_P
+    from rlpf.pcp import free_space_conflicts
+
+    m = load_pallet("epal-800")
+    segs = model_segments_P(m, 0.06)
+    X = Pose2(2.0, -0.5, 0.2)
+    h, d = m.width / 2, 0.036
+    pts_P = np.array([[0.30, -h + 0.005], [0.30, h - 0.01], [0.30, -h - 2.5 * d],
+                      [0.07, -h + 0.003]])
+    band = (0.05, 0.07, 0.0)  # level scan plane at block height: no board is reached
+    conflict, boards = free_space_conflicts(segs, X, X @ pts_P, m, band, d)
+    assert conflict.tolist() == [True, True, False, False] and not boards.any()
