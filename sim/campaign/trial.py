@@ -1,11 +1,14 @@
 """One docking trial: the scenario of a seed, the closed loop (with faults), its record.
 
 ``rlpf-dock bench docking`` and ``rlpf-dock campaign`` both run trials through
-:func:`run_docking` and describe them with :func:`trial_record`. A worker process keeps its
-imports, vehicle and scanner files and compiled kernels from one trial to the next
-(:func:`_vehicle`); the diagram itself holds the scene, the finder's and the planner's state
-of a run, and is built per trial (0.2 s of a 15-40 s trial, measured in docs/campaigns.md):
-sharing those would make a trial depend on the ones the worker ran before it.
+:func:`run_docking` and describe them with :func:`bench_record` (:func:`run_trial`: a
+campaign line). A worker process keeps its imports, vehicle and scanner files, compiled
+kernels and built IPOPT instances (stateless between calls: :mod:`docking.casadi_ipopt`)
+from one trial to the next (:func:`_vehicle`); the diagram itself holds the scene, the
+finder's and the planner's state of a run, and is built per trial (0.06 s from a worker's
+second trial on, measured in docs/campaigns.md): sharing those would make a trial depend on
+the ones the worker ran before it (tests/test_trial_reuse.py runs a seed again after
+another and compares the bytes).
 """
 
 from __future__ import annotations

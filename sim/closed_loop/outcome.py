@@ -209,15 +209,22 @@ def first_contact(scene: Scene, spec: VehicleSpec, times: np.ndarray,
     # (samples, obstacles): within reach of the truck's circle (all samples at once)
     within = np.hypot(centres[None, :, 0] - states[:, X, None],
                       centres[None, :, 1] - states[:, Y, None]) < reach[None, :]
+    # each part's bounding circle (centre in V, radius): a pair whose circles are apart
+    # cannot touch and skips the polygon test (the same answer, a tenth of the tests)
+    circles = [(poly.mean(axis=0), float(np.max(np.hypot(*(poly - poly.mean(axis=0)).T))))
+               for _, poly, _ in parts]
     for k in np.flatnonzero(within.any(axis=1)):
         t, z = times[k], states[k]
         X_WV = Pose2(z[X], z[Y], z[PSI])
         near = [obs[j] for j in np.flatnonzero(within[k])]
-        for name, poly_V, is_fork in parts:
-            poly = X_WV @ poly_V
+        for (name, poly_V, is_fork), (c_V, r) in zip(parts, circles, strict=True):
+            c_W, poly = X_WV @ c_V, None
             for o in near:
                 if is_fork and o.label.startswith("pallet") and not o.fork_height:
                     continue  # boards are above/below the blades
+                if np.hypot(o.centre[0] - c_W[0], o.centre[1] - c_W[1]) > o.radius + r:
+                    continue
+                poly = X_WV @ poly_V if poly is None else poly
                 if convex_polygons_intersect(poly, o.poly):
                     return {"time": float(t), "part": name, "object": o.label}
     return None
