@@ -192,15 +192,20 @@ class FamilyFace:
         p = {k: float(rng.uniform(r.lo, r.hi)) for k, r in fam.ranges.items()}
         d = _outline_dict(fam, p)
         tol = fam.block_tolerance
-        for b in d["blocks"]:  # each side of each block off by its own amount
-            ddx, ddy, sx, sy = rng.normal(0.0, tol, 4)
-            b["size"] = [max(b["size"][0] + ddx, 0.03), max(b["size"][1] + ddy, 0.03)]
-            b["center"] = [b["center"][0] + sx / 2, b["center"][1] + sy / 2]
+        for b in d["blocks"]:  # each side of each block off by its own amount (sd tol,
+            # at most TOLERANCE_SIGMAS of it: a pallet that far out is rejected at the plant)
+            x0, x1, y0, y1 = np.clip(rng.normal(0.0, tol, 4), -TOLERANCE_SIGMAS * tol,
+                                     TOLERANCE_SIGMAS * tol)
+            b["size"] = [max(b["size"][0] + x1 - x0, 0.03), max(b["size"][1] + y1 - y0, 0.03)]
+            b["center"] = [b["center"][0] + (x0 + x1) / 2, b["center"][1] + (y0 + y1) / 2]
         damage = _damage(d, fam.wear, rng, self.face_name) if worn else []
         d["name"] = f"{fam.name}-as-built"
         model = pallet_from_dict(d, self.face_name, where=f"{self.name} as built")
         return model, {"family": fam.name, "face": self.face_name, "params": p,
                        "damage": damage, "dict": d}
+
+
+TOLERANCE_SIGMAS = 3.0  # as-built block sides are drawn within this many sd of the design
 
 
 def _damage(d: dict, wear: Wear, rng: np.random.Generator, face: str) -> list[str]:

@@ -95,7 +95,8 @@ def test_as_built_pallets_vary_within_the_family_and_are_reproducible():
     r = f.family.ranges
     tol = 4 * f.family.block_tolerance
     for m, rec in draws:
-        front = m.front_sections(0.06)
+        secs = m.sections(0.06)  # the front row: blocks within 3 cm of the face plane (as
+        front = secs[secs[:, 0] < 0.03]  # built, each side is a few mm off on its own)
         assert len(front) >= 3  # the entry face's blocks are never missing
         for k in ("row_depth_outer", "column_width_outer"):
             assert r[k].lo <= rec["params"][k] <= r[k].hi
@@ -434,3 +435,20 @@ def test_a_face_running_on_past_the_model_flags_a_shifted_fit():
     for dy in (-0.03, 0.03):
         shifted = X @ Pose2(0.0, dy, 0.0)
         assert face_overrun(shifted, pts, m, spec.noise.range_sigma, spacing) >= 1
+
+
+def test_as_built_block_sides_move_by_the_family_tolerance():
+    """Each side of each block is off its design position by the family's tolerance (1 sd),
+    each on its own (clipped at 3 sd): measured over 150 pallets as built (no wear)."""
+    f = find_family_face("block-1200x800-800")
+    rng = np.random.default_rng(11)
+    offsets = []
+    for _ in range(150):
+        m, rec = f.sample(rng, worn=False)
+        ref = f.design(rec["params"])
+        for b, r in zip(m.blocks(), ref.blocks(), strict=True):
+            offsets += [b.x[0] - r.x[0], b.x[1] - r.x[1], b.y[0] - r.y[0], b.y[1] - r.y[1]]
+    sd = float(np.std(offsets))
+    tol = f.family.block_tolerance
+    assert 0.9 * tol < sd < 1.05 * tol, (sd, tol)  # a clipped normal: sd 0.986 tol
+    assert abs(float(np.mean(offsets))) < 0.1 * tol
