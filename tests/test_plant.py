@@ -114,3 +114,18 @@ def test_rng_state_draws_as_its_generator_and_is_its_own_copy():
     np.testing.assert_array_equal(s.generator().standard_normal(5), a)
     with pytest.raises(TypeError, match="PCG64"):
         RngState.of(np.random.Generator(np.random.MT19937(0)))
+
+
+def test_integrator_section_of_the_config():
+    from sim.closed_loop.config import ClosedLoopConfigError, load_config
+
+    cfg = load_config(text="integrator: {scheme: runge_kutta3, error_control: true, "
+                           "max_step: 0.02}")
+    run = cfg.run_config(seed=3)
+    assert run.integrator.scheme == "runge_kutta3" and run.integrator.error_control
+    assert run.integrator.simulator_config().max_step_size == 0.02
+    assert load_config().run_config().integrator == IntegratorConfig()
+    with pytest.raises(ClosedLoopConfigError, match="integrator.scheme 'rk4'"):
+        load_config(text="integrator: {scheme: rk4}")
+    with pytest.raises(ClosedLoopConfigError, match="integrator.max_step"):
+        load_config(text="integrator: {max_step: 0.0}")

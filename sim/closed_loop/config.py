@@ -2,7 +2,7 @@
 
 All values are SI: m, s, rad (degrees only where a name says ``_deg``). One YAML file (or
 text) holds the sections of :class:`ClosedLoopConfig` (``controller``, ``odometry``,
-``filter``, ``vehicle_overrides``), read with Drake's typed loader
+``filter``, ``vehicle_overrides``, ``integrator``), read with Drake's typed loader
 (``pydrake.common.yaml.yaml_load_typed``: an int field refuses 2.7, a bool field refuses
 "no" in quotes, unknown keys are errors) and checked by :meth:`ClosedLoopConfig.validate`,
 the one place of the cross-field rules.
@@ -243,6 +243,20 @@ class IntegratorConfig:
     # error-controlled RK3 at accuracy 1e-4 (the old default, whose steps its error control
     # held near 1 ms), same insertion errors to 1e-5 mm; error bound: tests/test_plant.py
 
+    def validate(self, where: str = "config") -> None:
+        """The scheme is one of Drake's; steps and accuracy positive and finite."""
+        from pydrake.systems.analysis import GetIntegrationSchemes
+
+        schemes = GetIntegrationSchemes()
+        if self.scheme not in schemes:
+            raise ClosedLoopConfigError(f"{where}: integrator.scheme {self.scheme!r} is not "
+                                        f"one of {', '.join(schemes)}")
+        for name in ("max_step", "accuracy"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ClosedLoopConfigError(
+                    f"{where}: integrator.{name} must be finite and > 0, got {v}")
+
     def simulator_config(self, realtime: bool = False):
         """The Drake ``SimulatorConfig`` of these settings."""
         from pydrake.systems.analysis import SimulatorConfig
@@ -279,6 +293,7 @@ class ClosedLoopConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     vehicle_overrides: VehicleOverrides = field(default_factory=VehicleOverrides)
+    integrator: IntegratorConfig = field(default_factory=IntegratorConfig)
 
     def validate(self, where: str = "config") -> "ClosedLoopConfig":
         """All rules, cross-field ones included, in one place (errors name the section)."""
@@ -286,7 +301,7 @@ class ClosedLoopConfig:
             self.controller.validate()
         except ClosedLoopConfigError as e:
             raise ClosedLoopConfigError(f"{where}: {e}") from None
-        for sec in ("odometry", "filter", "vehicle_overrides"):
+        for sec in ("odometry", "filter", "vehicle_overrides", "integrator"):
             for f in fields(getattr(self, sec)):
                 v = getattr(getattr(self, sec), f.name)
                 if v is not None and isinstance(v, (int, float)) and (
@@ -295,12 +310,14 @@ class ClosedLoopConfig:
                         f"{where}: {sec}.{f.name} must be finite and >= 0, got {v}")
         if self.filter.ambiguity_ratio < 1.0:
             raise ClosedLoopConfigError(f"{where}: filter.ambiguity_ratio must be >= 1")
+        self.integrator.validate(where)
         return self
 
     def run_config(self, **kw) -> RunConfig:
         """A RunConfig with these odometry, filter and vehicle sections."""
         return RunConfig(odometry=self.odometry, filter=self.filter,
-                         vehicle_overrides=self.vehicle_overrides.as_dict(), **kw)
+                         vehicle_overrides=self.vehicle_overrides.as_dict(),
+                         integrator=self.integrator, **kw)
 
 
 def load_config(path: str | Path | None = None, text: str | None = None) -> "ClosedLoopConfig":
