@@ -397,6 +397,18 @@ def _on_pallet_shaped_cluster(sc: Scene, det) -> bool:
     return False
 
 
+COARSE_PHANTOMS = "  of which phantoms (no pallet within 30 cm)"
+TALLY_ROWS = (  # the as-built table's rows in this order, zeros shown
+    "free pallets, unoccluded within 4 m", "found (free, eligible)",
+    "found coarse only (free, eligible)",
+    "scan plane above or below the blocks at the pallet (not counted)",
+    "phantoms (accepted, no pallet within 30 cm)",
+    "  of which on 9-box clusters at block positions (2D-identical)",
+    "accepted with pose error > 3 cm / 1 deg",
+    "coarse (pallet reported, pose too uncertain to fork)", COARSE_PHANTOMS,
+    "blocked scenes", "blocked pallet reported blocked", "blocked pallet reported dockable")
+
+
 @dataclass
 class _Tally:
     """Counts of one finder setting over the as-built scenes (see ``as_built_detection``)."""
@@ -421,7 +433,7 @@ class _Tally:
         for det in res.coarse:  # reported apart: a pallet, not a pose to fork from
             c["coarse (pallet reported, pose too uncertain to fork)"] += 1
             if _nearest_face(det, faces)[0] >= 0.3:
-                c["  of which phantoms (no pallet within 30 cm)"] += 1
+                c[COARSE_PHANTOMS] += 1
         hit = [dt for dt in res.detections + res.blocked + res.coarse
                if np.hypot(dt.X_LP.x - X.x, dt.X_LP.y - X.y) < 0.10]
         if "blocked" in sc.tags:
@@ -449,7 +461,8 @@ class _Tally:
         n_el = max(c["free pallets, unoccluded within 4 m"], 1)
         rate = c["found (free, eligible)"] / n_el
         rate_any = (c["found (free, eligible)"] + c["found coarse only (free, eligible)"]) / n_el
-        rows = [[k, v] for k, v in c.items()]
+        rows = [[k, c[k]] for k in TALLY_ROWS] + [[k, v] for k, v in c.items()
+                                                   if k not in TALLY_ROWS]
         rows.append(["detection rate, accepted (goal >= 99 %)", f"{100 * rate:.1f} %"])
         rows.append(["detection rate, accepted or coarse", f"{100 * rate_any:.1f} %"])
         if len(e):
@@ -460,7 +473,7 @@ class _Tally:
         rows.append(["time per scan median / p99 ms",
                      f"{np.median(times):.1f} / {pct(times, 99):.1f}"])
         ok = (rate >= 0.99 and c["phantoms (accepted, no pallet within 30 cm)"] == 0
-              and c["  of which phantoms (no pallet within 30 cm)"] == 0
+              and c[COARSE_PHANTOMS] == 0
               and c["accepted with pose error > 3 cm / 1 deg"] == 0
               and c["blocked pallet reported dockable"] == 0)
         table(title, ["", "value"], rows,
