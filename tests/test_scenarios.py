@@ -145,6 +145,7 @@ def test_docking_worlds_are_built_not_the_finders_drawing():
     drawing's name): a different object, off the drawing by the standard's tolerances, and the
     same for the same seed."""
     from models.pallet import load_pallet
+    from models.pallet_family import TOLERANCE_SIGMAS, find_family_face
     from models.vehicle import load_vehicle
     from sim.closed_loop.laser import default_X_VL
     from sim.closed_loop.scenario import bench_scenario, from_catalogue
@@ -159,5 +160,10 @@ def test_docking_worlds_are_built_not_the_finders_drawing():
             assert p.built["family"] == "epal1" and p.built == q.built
             m = p.model
             assert m is not drawing and m.raw["blocks"] != drawing.raw["blocks"]
-            assert abs(m.length - drawing.length) < 0.005 and abs(m.width - drawing.width) < 0.005
+            # the family's footprint range (+-3 mm), and the blocks at either end each off by
+            # at most 3 sd of their tolerance
+            fam = find_family_face("epal1-800").family
+            off = (fam.ranges["length"].hi - fam.ranges["length"].lo) / 2 + (
+                2 * TOLERANCE_SIGMAS * fam.block_tolerance) + 1e-9
+            assert abs(m.length - drawing.length) < off and abs(m.width - drawing.width) < off
         assert make(4).scene.pallets[0].built != a.scene.pallets[0].built
