@@ -40,14 +40,13 @@ _STATUS = {
 # IPOPT options of a cold start: the first barrier parameter (IPOPT's mu_init, default 0.1).
 # Measured on 30 random problems per N (bench ocp's, first kinematic guess): iterations at
 # N = 20 / 40 / 80 from 26 / 26 / 28.5 (0.1) to 17 / 16 / 16.5 (1e-3), same successes
-# and the step size of the constraint multipliers (IPOPT's alpha_for_y, default "primal"):
-# "min-dual-infeas", the step that minimizes the dual infeasibility. From the kinematic guess
-# the multipliers start far off, the Lagrangian Hessian is then indefinite and the inertia
-# correction adds up to 1e3 to its diagonal for tens of iterations (short, gradient-like
-# steps). Measured on bench ocp's default cold path at N = 40 (30 problems, seed 1040):
-# iterations sum 774 -> 534, max 129 -> 59, the same optima (vs "full" 960, "safer-min-dual-
-# infeas" 570, "dual-and-full" 902; with mu_init 1e-2 670, 1e-4 520)
-COLD_OPTIONS = {"mu_init": 1e-3, "alpha_for_y": "min-dual-infeas"}
+# Tried and not taken: the step of the constraint multipliers alpha_for_y "min-dual-infeas"
+# (IPOPT's default "primal"). Default cold path (refine_first), CPU ms median / p90 / p99 and
+# iterations sum, 40 held-out problems per N: N = 40 62 / 81 / 954, 828 it against primal's
+# 71 / 249 / 819, 1190 it; N = 20 38 / 395 / 1320 against 41 / 351 / 708; plans at standstill
+# of the closed loop (N = 30, 106 plans of bench docking seeds 0-59 and four more), modelled
+# ms p99 368 against 214 (two plans of 100+ iterations more). Better medians, worse tails
+COLD_OPTIONS = {"mu_init": 1e-3}
 # IPOPT options of a warm start (the multipliers of the last solve, a small barrier parameter)
 WARM_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-6,
                 "warm_start_bound_push": 1e-6, "warm_start_bound_frac": 1e-6,

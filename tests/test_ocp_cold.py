@@ -4,6 +4,8 @@ before any timed solve; a budgeted call is not escalated."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -19,31 +21,48 @@ SHARP_PALLET = Pose2(5.88576595431339, -0.8889462687376937, 0.1864910713797347)
 
 @pytest.mark.slow
 def test_a_manoeuvre_too_sharp_for_n_segments_is_solved_cold_on_2n(spec):
-    """With every guess tried before a refinement (refine_first off) and IPOPT's default step
-    of the constraint multipliers (alpha_for_y "primal", the cold default before it was
-    measured) the coarse plans and their refinements are inaccurate and the manoeuvre is solved
-    cold on 2N; by default the first inaccurate plan is refined at once, for fewer iterations."""
+    """Every kinematic guess and the refinement of the most accurate plan are inaccurate (with
+    refine_first off; by default the first plan's refinement does not converge within its
+    budget): the manoeuvre is solved cold on 2N."""
     opts = SolveOptions(method="ipopt_exact", fallback=False, alternate=False)
-    ocp = DockingOcp(spec, OcpSettings(knots=20, refine_first=False))
-    ocp.interface_solver("ipopt_exact").options["alpha_for_y"] = "primal"
-    ocp._fine_twin().interface_solver("ipopt_exact").options["alpha_for_y"] = "primal"
-    p = ocp.solve(SHARP_START, SHARP_PALLET, warm_start=False, options=opts)
-    assert p.success, p.reason
-    assert len(p.t) - 1 >= 40 and "cold on 40 segments after 20" in p.reason
-    assert "collocation error too large" in p.reason  # why the coarse plans were rejected
-    chk = simulate_plan(p, ocp.params)
-    assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
-    # the iterations of every attempt are counted (the closed loop models time from them)
-    assert p.iterations > 100
-    assert ocp._fine._twin and ocp._last is p  # the next warm start
-    first = DockingOcp(spec, OcpSettings(knots=20))
-    q = first.solve(SHARP_START, SHARP_PALLET, warm_start=False, options=opts)
-    assert q.success and "refined from 20 to 40 segments" in q.reason, q.reason
-    assert len(q.t) - 1 == 40 and first._last is q
-    chk = simulate_plan(q, first.params)
-    assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
-    assert q.iterations < p.iterations  # (the refinement's counted: more than the coarse's)
-    assert q.iterations > int(q.reason.split("(ipopt_exact, ")[1].split(" ")[0])
+    for first in (False, True):
+        ocp = DockingOcp(spec, OcpSettings(knots=20, refine_first=first))
+        p = ocp.solve(SHARP_START, SHARP_PALLET, warm_start=False, options=opts)
+        assert p.success, p.reason
+        assert len(p.t) - 1 >= 40 and "cold on 40 segments after 20" in p.reason
+        assert "collocation error too large" in p.reason  # why the coarse plans were rejected
+        chk = simulate_plan(p, ocp.params)
+        assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
+        # the iterations of every attempt are counted (the closed loop models time from them)
+        assert p.iterations > 100
+        assert ocp._fine._twin and ocp._last is p  # the next warm start
+
+
+# bench docking seed 64 (class wall), its first plan: from rest to a pallet 7.7 m ahead and
+# 0.9 m aside (the closed loop's frame O); the first guess's plan ends 2.7 cm / 1.14 deg off
+REST_PALLET = Pose2(7.665101701706032, 0.8990950522519366, -0.16707490303550987)
+
+
+@pytest.mark.slow
+def test_an_inaccurate_cold_plan_is_refined_before_the_next_guess(spec):
+    """The closed loop's first plan of bench seed 64: with every guess tried first (refine_first
+    off) the third guess passes after two inaccurate plans, 159 iterations (487 ms modelled);
+    by default the first plan is refined on 2N at once, for fewer iterations; both checked."""
+    from docking.dynamics import VehicleParams
+    from sim.closed_loop.config import ControllerConfig
+    from sim.closed_loop.planner import DockingPlanner
+
+    res = {}
+    for first in (False, True):
+        planner = DockingPlanner(spec, VehicleParams.from_spec(spec), ControllerConfig())
+        planner.settings = replace(planner.settings, refine_first=first)
+        planner.ocp.settings = planner.settings
+        res[first] = r = planner.plan(np.zeros(11), REST_PALLET, warm=False)
+        assert r.ok, r.reason
+    assert len(res[False].plan.t) == 31 and len(res[True].plan.t) == 61
+    assert "refined from 30 to 60 segments" in res[True].reason
+    assert res[True].iterations < res[False].iterations
+    assert res[True].model_time < res[False].model_time
 
 
 def test_prepare_builds_the_solvers_and_the_finer_twins(spec):
