@@ -875,3 +875,23 @@ def test_a_fresh_context_starts_fresh(spec, params):
     c2 = filt.CreateDefaultContext()
     e2 = filt.GetOutputPort("pallet_estimate").Eval(c2)
     assert e2.n_used == 0 and np.allclose(e2.mean, [3.0, 0.0, 0.0])
+
+
+def test_insertion_at_rest_short_of_the_stop_pushes_on(spec, params):
+    """Standing still a few mm short of the insertion's stop, the drive pushes on: the braking
+    feedforward fades with the speed (it once cancelled the speed loop's push there, 5.6 mm
+    short: bench seed 3 stood until its pallet estimate timed out)."""
+    cfg = ControllerConfig()
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.solve_time = 0.05
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    Simulator(ctl, ctx).AdvanceTo(0.01)
+    st = _status(ctl, ctx)
+    st.phase = "insert"
+    for d in (0.0056, 0.05):  # m of the heels' way to go, on the pocket axis, at rest
+        X_OV = Pose2(*st.X_OP) @ Pose2(-(spec.forks.heel_x + cfg.heel_gap + d), 0.0, 0.0)
+        cmd, setp = ctl._control(st, _state(X_OV.x, X_OV.y, X_OV.yaw, 0.0), ctx.get_time())
+        u_ref = setp[2]
+        assert u_ref == pytest.approx(np.sqrt(2 * cfg.insert_decel * d), rel=1e-6)
+        push = min(params.m * 3 * cfg.k_speed * u_ref, spec.traction_force_max)
+        assert cmd[1] == pytest.approx(push, rel=1e-6) and push > 0.1 * params.m

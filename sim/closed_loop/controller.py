@@ -637,9 +637,13 @@ class DockingController(LeafSystem):
         elif s.phase == "insert":
             delta_ref, vd, u_ref, d = self._line_follow(s, z)
             vd_ref = vd
-            # braking along u_ref = sqrt(2 a d): feedforward -a plus a stiff speed loop
-            braking = 0.0 < u_ref < cfg.entry_speed
-            fx = m * (-cfg.insert_decel * braking + 3.0 * cfg.k_speed * (u_ref - u))
+            # braking along u_ref = sqrt(2 a d): feedforward -a plus a stiff speed loop. The
+            # feedforward fades with the speed below the profile's (u / u_ref): at rest short
+            # of the stop it would cancel the loop's push (bench seed 3 stood 5.6 mm short,
+            # where 3 k u_ref = a, until its estimate timed out)
+            braking = cfg.insert_decel * min(max(u, 0.0) / u_ref, 1.0) if (
+                0.0 < u_ref < cfg.entry_speed) else 0.0
+            fx = m * (-braking + 3.0 * cfg.k_speed * (u_ref - u))
             if d <= 0.003 and abs(u) < 0.02:
                 self._set_phase(s, Phase.DONE, t, f"stopped, heels {d * 1e3:.0f} mm from "
                                                   f"target")
