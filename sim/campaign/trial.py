@@ -66,6 +66,8 @@ def run_docking(scenario: str, seed: int, *, param_error: float = 0.2, scanner: 
 def bench_record(seed: int, cls: str, sc, res) -> dict:
     """The JSON-friendly figures of a finished trial (the bench's line; machine times under
     ``wall`` and ``cpu``: the rest reproduces)."""
+    from docking.ocp import INTERFACE_METHODS
+
     s = res.summary()
     rs = [r for _, r in res.controller.results]
     return {"seed": seed, "class": cls, "scenario": sc.description, "success": s["success"],
@@ -77,7 +79,7 @@ def bench_record(seed: int, cls: str, sc, res) -> dict:
             "compute": [r["compute_time"] for r in rs], "cpu": [r["cpu_time"] for r in rs],
             "at_rest": [bool(r["at_rest"]) for r in rs], "warm": [bool(r["warm"]) for r in rs],
             "retry": [bool(r["retry"]) for r in rs],
-            "nlp": [r["method"] not in ("", "ipm") for r in rs],
+            "nlp": [r["method"] not in ("", *INTERFACE_METHODS) for r in rs],  # SNOPT
             "plans": s["plans"], "backoffs": s["backoffs"], "replans": s["replans"],
             "failed": s["replans_failed"], "period_ms": s["replan_period_ms"],
             "events": s["deciding_events"][:40], "wall": s["machine"]["wall_time_s"]}
