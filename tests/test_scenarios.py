@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from models.errors import InvalidScanError, ScenarioError, UnknownModelError
+from models.frames import Pose2
 from models.scanner import load_scanner
 from rlpf.laserscan import LaserScan, read_scan, read_scans, write_scan
 from sim.cli import main
@@ -167,3 +168,33 @@ def test_docking_worlds_are_built_not_the_finders_drawing():
                 2 * TOLERANCE_SIGMAS * fam.block_tolerance) + 1e-9
             assert abs(m.length - drawing.length) < off and abs(m.width - drawing.width) < off
         assert make(4).scene.pallets[0].built != a.scene.pallets[0].built
+
+
+def test_bench_obstacles_are_clear_of_the_truck_at_its_start():
+    """No obstacle-class trial starts with its drum, box or post within START_CLEARANCE of
+    the truck's body or forks (bench seed 233 began with a fork in a drum); its corners are
+    checked, not just its centre."""
+    from models.vehicle import load_vehicle
+    from sim.closed_loop import clearance
+    from sim.closed_loop.scenario import START_CLEARANCE, bench_class, bench_scenario
+
+    spec = load_vehicle("reference-forklift")
+    boxes = [b for _, b in clearance.footprint_boxes(spec, START_CLEARANCE - 1e-6)]
+    seeds = [s for s in range(400) if bench_class(s) == "obstacle"]
+    assert len(seeds) == 80
+    for s in seeds:
+        sc = bench_scenario(s, spec)
+        assert sc.X_WV0 == Pose2()
+        for sol in sc.scene.obstacles[0].solids:
+            if sol.shape == "cylinder":
+                r = sol.size[0]
+                pts = sol.X_WS @ (r * np.stack([np.cos(t := np.linspace(0, 2 * np.pi, 32)),
+                                                np.sin(t)], axis=1))
+            else:
+                hx, hy = sol.size[0] / 2, sol.size[1] / 2
+                pts = sol.X_WS @ np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy],
+                                           [0.0, 0.0]])
+            for b in boxes:
+                inside = ((pts[:, 0] > b[0]) & (pts[:, 0] < b[1]) & (pts[:, 1] > b[2])
+                          & (pts[:, 1] < b[3]))
+                assert not inside.any(), (s, b)

@@ -18,6 +18,7 @@ import numpy as np
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
 from sim.as_built import as_built_world
+from sim.closed_loop import clearance
 from sim.scenarios import WALL, build_scenario
 from sim.world import PalletInstance, Scene, box, cylinder
 
@@ -147,6 +148,27 @@ def bench_class(seed: int) -> str:
     return BENCH_CLASSES[int(seed) % len(BENCH_CLASSES)]
 
 
+OBSTACLE_RADIUS = {"drum": 0.29, "box": 0.37, "post": 0.08}  # m, the obstacle class's
+# objects' plan radii (a box 0.6 x 0.4 m: its half diagonal)
+START_CLEARANCE = 0.3  # m between an obstacle and the truck (body, forks) at its start
+
+
+def _clear_of_start(a: float, p_WT: np.ndarray, off: np.ndarray, radius: float,
+                    spec: VehicleSpec) -> np.ndarray:
+    """The obstacle's centre a of the way to the target ``p_WT`` plus ``off`` beside it, moved
+    on along the way (0.05 at a time) while it is within ``START_CLEARANCE`` + ``radius`` of
+    the truck's outline at its start (V = W): a trial must not begin in contact (bench seed
+    233 started with a fork in a drum)."""
+    boxes = [b for _, b in clearance.footprint_boxes(spec, 0.0)]
+    while True:
+        p = a * p_WT + off
+        gaps = [np.hypot(max(b[0] - p[0], 0.0, p[0] - b[1]), max(b[2] - p[1], 0.0, p[1] - b[3]))
+                for b in boxes]
+        if min(gaps) > radius + START_CLEARANCE or a >= 0.95:
+            return p
+        a += 0.05
+
+
 def bench_scenario(seed: int, spec: VehicleSpec) -> DockingScenario:
     """The bench's trial of ``seed`` in its class (:func:`bench_class`): ``random`` today's
     problem (:func:`random_docking_scenario`); ``row2`` / ``row3`` two or three EPALs side by
@@ -174,10 +196,10 @@ def bench_scenario(seed: int, spec: VehicleSpec) -> DockingScenario:
     elif cls == "obstacle":
         a = float(rng.uniform(0.3, 0.7))
         side = float(rng.choice([-1.0, 1.0]))
-        p = a * X_WT.translation()
         n = np.array([-X_WT.translation()[1], X_WT.translation()[0]])
-        p = p + side * float(rng.uniform(0.6, 1.6)) * n / np.linalg.norm(n)
+        off = side * float(rng.uniform(0.6, 1.6)) * n / np.linalg.norm(n)
         kind = str(rng.choice(["drum", "box", "post"]))
+        p = _clear_of_start(a, X_WT.translation(), off, OBSTACLE_RADIUS[kind], spec)
         if kind == "drum":
             obs.append(cylinder("drum", float(p[0]), float(p[1]), 0.29, 0.88,
                                 label="drum near the approach"))
