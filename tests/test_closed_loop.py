@@ -257,6 +257,16 @@ def _started(spec, params, planner, cfg):
     return ctl, ctx, sim, _status(ctl, ctx)
 
 
+def _planned_controller(spec, params, cfg):
+    """A controller on a fresh context with its first plan made (a planner that takes 50 ms):
+    (controller, context, its status)."""
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.solve_time = 0.05
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    Simulator(ctl, ctx).AdvanceTo(0.01)
+    return ctl, ctx, _status(ctl, ctx)
+
+
 def _status(ctl, ctx):
     return ctl.GetOutputPort("status").Eval(ctx)
 
@@ -562,11 +572,7 @@ def test_insertion_follows_the_plans_last_curve_onto_the_axis(spec, params):
     error to correct, also when the estimate moved since the plan (the plan's end is put on
     the current engagement pose); past the plan's end the reference is the axis itself."""
     cfg = ControllerConfig()
-    planner = FlakyPlanner(spec, params, cfg)
-    planner.solve_time = 0.05
-    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
-    Simulator(ctl, ctx).AdvanceTo(0.01)
-    st = _status(ctl, ctx)
+    ctl, ctx, st = _planned_controller(spec, params, cfg)
     traj, L = st.traj, params.wheelbase
     zT, _ = traj.reference(traj.T)
     X_OE = Pose2(zT[X], zT[Y], zT[PSI])
@@ -588,7 +594,8 @@ def test_insertion_follows_the_plans_last_curve_onto_the_axis(spec, params):
     z[[X, Y, PSI]] = (ctl.planner.engagement(Pose2.from_array(st.X_OP)) @
                       Pose2(0.1, 0.0, 0.0)).to_array()  # 10 cm past the plan's end
     assert ctl._plan_end_reference(st, z, st.X_OP, 0.3) == (0.0, 0.0, 0.0, 0.0, 0.0)
-    off = DockingController(spec, params, cfg.replace(insert_feedforward=False), planner)
+    off = DockingController(spec, params, cfg.replace(insert_feedforward=False),
+                            ctl.planner)
     assert off._plan_end_reference(st, zT, st.X_OP, 0.3) == (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -882,11 +889,7 @@ def test_insertion_at_rest_short_of_the_stop_pushes_on(spec, params):
     feedforward fades with the speed (it once cancelled the speed loop's push there, 5.6 mm
     short: bench seed 3 stood until its pallet estimate timed out)."""
     cfg = ControllerConfig()
-    planner = FlakyPlanner(spec, params, cfg)
-    planner.solve_time = 0.05
-    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
-    Simulator(ctl, ctx).AdvanceTo(0.01)
-    st = _status(ctl, ctx)
+    ctl, ctx, st = _planned_controller(spec, params, cfg)
     st.phase = "insert"
     for d in (0.0056, 0.05):  # m of the heels' way to go, on the pocket axis, at rest
         X_OV = Pose2(*st.X_OP) @ Pose2(-(spec.forks.heel_x + cfg.heel_gap + d), 0.0, 0.0)
