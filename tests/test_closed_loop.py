@@ -189,6 +189,26 @@ def test_filter_never_starts_on_a_neighbour_seen_while_the_target_is_not():
     assert f.est.n_used == 1 and abs(f.est.mean[1] - target[1]) < 0.02
 
 
+def test_filter_fuses_nothing_the_targets_prior_gate_excludes():
+    """The second-pallet fault (campaign seeds 10 and 15): a loose prior let a pallet 1.1 m
+    beside the target start the track (an uncertain first detection, inside the prior's
+    gate); its later, precise detections lie outside that gate and were fused all the same,
+    since the track's own gate holds them. A detection the target's prior gate excludes is
+    never fused."""
+    X_WT = Pose2(8.4, 0.3, -0.4)
+    f = PalletPoseFilter(X_WT, FilterConfig(), prior_sd=(0.3, np.radians(10.0)))
+    z = X_WT.to_array() + np.array([0.0, 1.25, 0.0])
+    loose = np.diag([0.12 ** 2, 0.12 ** 2, np.radians(1.0) ** 2])
+    sharp = np.diag([0.01 ** 2, 0.01 ** 2, np.radians(0.5) ** 2])
+    gate = FilterConfig().gate_chi2
+    assert f.prior_d2(z, loose) < gate < f.prior_d2(z, sharp)
+    assert f.update(z, loose, 0.1) and f.est.n_used == 1
+    assert f.mahalanobis2(z, sharp) < gate  # the track's own gate would take it
+    for k in range(2, 12):
+        assert not f.update(z, sharp, 0.1 * k)
+    assert f.est.n_used == 1
+
+
 def test_filter_follows_the_odometry_yaw_drift():
     """With a gyro bias the pallet turns about the truck in O; the filter's drift-rate state
     finds the rate and its yaw estimate does not lag behind the drift (as it does without)."""

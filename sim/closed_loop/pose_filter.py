@@ -194,11 +194,13 @@ class PalletPoseFilter:
         S = P + Rm
         d2 = float(nu @ np.linalg.solve(S, nu))
         self.est.last_d2 = d2
-        # the first detection fused must lie inside the target's prior gate too, as a
-        # re-start's must: the track's own covariance also grows with the unobserved drift
-        # rate, and a pallet beside an unseen target must not become the target through it
-        first_off_prior = self.est.n_used == 0 and self.prior_d2(z, R) > self.cfg.gate_chi2
-        if not np.isfinite(d2) or d2 > self.cfg.gate_chi2 or first_off_prior:
+        # every detection fused must lie inside the target's prior gate too (the prior with
+        # the odometry drift since), as a re-start's must: the track's own covariance also
+        # grows with the unobserved drift rate, and a pallet beside an unseen target must not
+        # become the target through it (bench row2 seed 86 at the first detection; the
+        # second-pallet fault, seeds 10 and 15, after a back-off)
+        off_prior = self.prior_d2(z, R) > self.cfg.gate_chi2
+        if not np.isfinite(d2) or d2 > self.cfg.gate_chi2 or off_prior:
             self.est.n_rejected += 1
             self.rejected_in_row += 1
             self.est.history.append((t, *np.asarray(z, dtype=float), False))
