@@ -178,14 +178,10 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
     idx = sector(segments_P, Pose2(*x), angles, usable)
     dtheta = beam_spacing(angles)
     a, r = angles[idx], r_all[idx]
-    if kernels.ENABLED:
-        x, n_in, JtJ, steps = kernels.gauss_newton(_f64(segments_P), _f64(a), _f64(r), x,
-                                                   final_scale, dtheta, gn_iterations)
-        info = kernels.silhouette_information(_f64(segments_P), *x, dtheta, SILHOUETTE_STEP)
-    else:
-        x, n_in, JtJ, steps = _gauss_newton(segments_P, a, r, x, final_scale, dtheta,
-                                            gn_iterations)
-        info = silhouette_information(segments_P, Pose2(*x), angles)
+    how = kernels.gauss_newton if kernels.ENABLED else _gauss_newton
+    x, n_in, JtJ, steps = how(_f64(segments_P), _f64(a), _f64(r), x, final_scale, dtheta,
+                              gn_iterations)
+    info = silhouette_information(segments_P, Pose2(*x), angles)
     evals += steps
     if n_in >= 3 and JtJ is not None:
         info = info + JtJ / max(range_sigma, 1e-4) ** 2  # floor: noise-free inputs
@@ -195,9 +191,6 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
         cov = np.full((3, 3), np.nan)  # unobservable from this scan
     cost = robust_cost(x, segments_P, a, r, final_scale) if len(a) else 1.0
     return FitResult(Pose2(*x), cov, cost, len(idx), n_in, evals)
-
-
-SILHOUETTE_STEP = 0.05  # m, silhouette_information's default depth step
 
 
 def _gauss_newton(segments_P: np.ndarray, a: np.ndarray, r: np.ndarray, x: np.ndarray,

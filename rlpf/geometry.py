@@ -190,6 +190,9 @@ def silhouette_information(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarr
     dtheta^2 / 12, taken here as Gaussian. This is what makes the position along a face
     observable at all (the ranges of the face alone only fix its line).
     """
+    if kernels.ENABLED:
+        return kernels.silhouette_information(_f64(segments_P), X_LP.x, X_LP.y, X_LP.yaw,
+                                              beam_spacing(angles), depth_step)
     sc = silhouette_corners(segments_P, X_LP, angles, depth_step)
     if sc is None:
         return np.zeros((3, 3))

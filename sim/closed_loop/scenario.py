@@ -148,24 +148,34 @@ def bench_class(seed: int) -> str:
     return BENCH_CLASSES[int(seed) % len(BENCH_CLASSES)]
 
 
-OBSTACLE_RADIUS = {"drum": 0.29, "box": 0.37, "post": 0.08}  # m, the obstacle class's
-# objects' plan radii (a box 0.6 x 0.4 m: its half diagonal)
 START_CLEARANCE = 0.3  # m between an obstacle and the truck (body, forks) at its start
 
 
-def _clear_of_start(a: float, p_WT: np.ndarray, off: np.ndarray, radius: float,
-                    spec: VehicleSpec) -> np.ndarray:
-    """The obstacle's centre a of the way to the target ``p_WT`` plus ``off`` beside it, moved
-    on along the way (0.05 at a time) while it is within ``START_CLEARANCE`` + ``radius`` of
-    the truck's outline at its start (V = W): a trial must not begin in contact (bench seed
-    233 started with a fork in a drum)."""
+def _approach_obstacle(kind: str, p: np.ndarray, yaw: float):
+    """The obstacle class's drum, box or post at p (in W)."""
+    x, y = float(p[0]), float(p[1])
+    if kind == "drum":
+        return cylinder("drum", x, y, 0.29, 0.88, label="drum near the approach")
+    if kind == "box":
+        return box("box", x, y, yaw, 0.6, 0.4, 0.8, label="box near the approach")
+    return box("post", x, y, 0.0, 0.1, 0.1, 2.5, label="post near the approach")
+
+
+def _clear_of_start(make, a: float, p_WT: np.ndarray, off: np.ndarray, spec: VehicleSpec):
+    """``make(p)``, the obstacle at a of the way to the target ``p_WT`` plus ``off`` beside it,
+    moved on along the way (0.05 at a time) while it is within ``START_CLEARANCE`` plus its
+    plan radius of the truck's outline at its start (V = W): a trial must not begin in contact
+    (bench seed 233 started with a fork in a drum)."""
     boxes = [b for _, b in clearance.footprint_boxes(spec, 0.0)]
     while True:
         p = a * p_WT + off
+        ob = make(p)
+        sol = ob.solids[0]
+        radius = sol.size[0] if sol.shape == "cylinder" else 0.5 * np.hypot(*sol.size[:2])
         gaps = [np.hypot(max(b[0] - p[0], 0.0, p[0] - b[1]), max(b[2] - p[1], 0.0, p[1] - b[3]))
                 for b in boxes]
         if min(gaps) > radius + START_CLEARANCE or a >= 0.95:
-            return p
+            return ob
         a += 0.05
 
 
@@ -199,16 +209,9 @@ def bench_scenario(seed: int, spec: VehicleSpec) -> DockingScenario:
         n = np.array([-X_WT.translation()[1], X_WT.translation()[0]])
         off = side * float(rng.uniform(0.6, 1.6)) * n / np.linalg.norm(n)
         kind = str(rng.choice(["drum", "box", "post"]))
-        p = _clear_of_start(a, X_WT.translation(), off, OBSTACLE_RADIUS[kind], spec)
-        if kind == "drum":
-            obs.append(cylinder("drum", float(p[0]), float(p[1]), 0.29, 0.88,
-                                label="drum near the approach"))
-        elif kind == "box":
-            obs.append(box("box", float(p[0]), float(p[1]), float(rng.uniform(0, np.pi)),
-                           0.6, 0.4, 0.8, label="box near the approach"))
-        else:
-            obs.append(box("post", float(p[0]), float(p[1]), 0.0, 0.1, 0.1, 2.5,
-                           label="post near the approach"))
+        yaw = float(rng.uniform(0, np.pi)) if kind == "box" else 0.0
+        obs.append(_clear_of_start(lambda p: _approach_obstacle(kind, p, yaw), a,
+                                   X_WT.translation(), off, spec))
     else:  # wall beside the pallet, parallel to its axis
         side = float(rng.choice([-1.0, 1.0]))
         c = X_WT @ np.array([0.6, side * (0.4 + float(rng.uniform(0.25, 0.8)) + 0.1)])
