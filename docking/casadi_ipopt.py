@@ -22,8 +22,10 @@ import time
 import numpy as np
 
 from docking.collocation import NZ, hs_defect, hs_midpoint
-from docking.dynamics import NU, NX, R, U, dynamics_components, travel_rate
+from docking.dynamics import NU, NX, PSI, R, U, X, Y, dynamics_components, travel_rate
+from docking.keepout import PARAMS, slot_value
 from docking.nlp import DockingNlp, NlpOutcome, SolverStatus
+from docking.scalar import ops
 
 _STATUS = {
     "Solve_Succeeded": SolverStatus.CONVERGED,
@@ -55,7 +57,8 @@ WARM_OPTIONS = {"warm_start_init_point": "yes", "mu_init": 1e-6,
 
 
 def casadi_functions(nlp: DockingNlp):
-    """(x, p, f, g) CasADi SX: decision vector, cost parameters (Q values, c), cost, g(x)."""
+    """(x, p, f, g) CasADi SX: decision vector, parameters (Q values, c, the keep-out slots'
+    parameters), cost, g(x)."""
     import casadi as ca
 
     N, n = nlp.N, nlp.n
@@ -80,10 +83,17 @@ def casadi_functions(nlp: DockingNlp):
     D = hs_defect(Z[:, :-1], Z[:, 1:], F[:, :-1], Fc, F[:, 1:], T * h / 6.0)
     D = D / ca.repmat(ca.DM(nlp.row_scale), 1, N)
     lat = (Z[U, 1:] * Z[R, 1:]).T
+    ko = ca.SX.sym("ko", nlp.m_ko * PARAMS)
     g = ca.vertcat(ca.vec(D), lat)
+    if nlp.m_ko:  # slot j of knot 1 + j // K, its parameters in column j
+        P = ca.reshape(ko, PARAMS, nlp.m_ko)
+        at = [1 + j // nlp.slots for j in range(nlp.m_ko)]
+        gk = slot_value(Z[X, at], Z[Y, at], Z[PSI, at], P[0, :], P[1, :], P[2, :], P[3, :],
+                        ops(Z))
+        g = ca.vertcat(g, gk.T)
     qr, qc = nlp.q_rows.tolist(), nlp.q_cols.tolist()
     f = 0.5 * ca.dot(q, x[qr] * x[qc]) + ca.dot(c, x)
-    return x, ca.vertcat(q, c), f, g
+    return x, ca.vertcat(q, c, ko), f, g
 
 
 # IPOPT instances built in this process, keyed by a hash of the problem's serialized CasADi
@@ -169,7 +179,8 @@ class CasadiIpopt:
         cost = nlp.cost()
         lbx, ubx = nlp.bounds()
         lbg, ubg = nlp.constraint_bounds()
-        args = {"x0": np.clip(x0, lbx, ubx), "p": np.r_[cost.q_vals, cost.c],
+        args = {"x0": np.clip(x0, lbx, ubx),
+                "p": np.r_[cost.q_vals, cost.c, nlp.keepout_params().ravel()],
                 "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if use_warm:
             args["lam_x0"], args["lam_g0"] = self.warm

@@ -412,8 +412,9 @@ class InteriorPointSolver:
         width = np.where(prob.hasl & prob.hasu, ubf - lbf, np.inf)
         pl = np.minimum(push * np.maximum(1.0, np.abs(lbf)), 0.49 * width)
         pu = np.minimum(push * np.maximum(1.0, np.abs(ubf)), 0.49 * width)
-        vf = np.where(prob.hasl, np.maximum(vf, lbf + pl), vf)
-        return np.where(prob.hasu, np.minimum(vf, ubf - pu), vf)
+        with np.errstate(invalid="ignore"):  # (-inf + inf where a side has no bound)
+            vf = np.where(prob.hasl, np.maximum(vf, lbf + pl), vf)
+            return np.where(prob.hasu, np.minimum(vf, ubf - pu), vf)
 
     def _least_squares_multipliers(self, prob: _Problem, v, jv, zl, zu) -> np.ndarray:
         """y of min |grad f + J'y - zl + zu| via [I J'; J 0] (0 if not well defined)."""

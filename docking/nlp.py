@@ -6,7 +6,9 @@ its Drake ``MathematicalProgram`` (the one formulation: same variables, bounds a
     min  1/2 x'Qx + c'x + q0   s.t.  lbg <= g(x) <= ubg,  lbx <= x <= ubx
 
 with x the program's decision vector (scaled to order one), g = (Hermite-Simpson defects / sz
-(N x 12 rows, lbg = ubg = 0), u r at knots 1..N (N rows, |u r| <= a_lat)). It gives the
+(N x 12 rows, lbg = ubg = 0), u r at knots 1..N (N rows, |u r| <= a_lat), and with keep-out
+slots K > 0 the slots' clearances at knots 1..N (N x K rows, :mod:`docking.keepout`, >= 0
+when active, unbounded when empty)). It gives the
 sparsity patterns, g with its Jacobian values and the Lagrangian Hessian of the constraints
 (exact, from :mod:`docking.collocation`), and the stage structure (which knot every variable
 and row belongs to; the manoeuvre time T belongs to none) a structure-exploiting solver needs.
@@ -24,7 +26,8 @@ import numpy as np
 import scipy.sparse as sps
 
 from docking.collocation import NKV, NZ, HermiteSimpson
-from docking.dynamics import R, U
+from docking.dynamics import PSI, R, U, X, Y
+from docking.keepout import slot_values
 
 BORDER = -1  # stage of a variable coupled to every stage (the manoeuvre time T)
 
@@ -100,12 +103,18 @@ class DockingNlp:
         self.ksc = self.scale[self.kidx]
         self.row_scale = np.asarray(ocp.sz, dtype=float)  # defect rows: d / sz
         self.m_def = N * NZ
-        self.m = self.m_def + N
+        self._ocp = ocp  # (the keep-out slots' parameters and activity, set per solve)
+        self.slots = int(ocp.settings.keepout_slots)
+        self.m_ko = N * self.slots
+        self.m = self.m_def + N + self.m_ko
+        self._pose_idx = zidx[1:, [X, Y, PSI]]  # (N, 3) knots 1..N
+        self._pose_sc = ocp.sz[[X, Y, PSI]]
         self._u_idx, self._r_idx = zidx[1:, U], zidx[1:, R]
         self._su, self._sr = float(ocp.sz[U]), float(ocp.sz[R])
         self.var_stage = np.full(self.n, BORDER)
         self.var_stage[self.kidx] = np.arange(N + 1)[:, None]
-        self.row_stage = np.r_[np.repeat(np.arange(N), NZ), np.arange(N)]
+        self.row_stage = np.r_[np.repeat(np.arange(N), NZ), np.arange(N),
+                               np.repeat(np.arange(N), self.slots)]
         self._jacobian_pattern()
         self._hessian_pattern()
         self._boxes = [(b, idx(b.variables())) for b in (ocp.zbox, ocp.wbox, ocp.tbox)]
@@ -122,9 +131,13 @@ class DockingNlp:
         c0 = np.broadcast_to(self.kidx[:-1, None, :], (N, NZ, NKV))
         c1 = np.broadcast_to(self.kidx[1:, None, :], (N, NZ, NKV))
         lat = self.m_def + np.arange(N)
-        self.jac_rows = np.concatenate([r_blk.ravel(), r_blk.ravel(), rr.ravel(), lat, lat])
+        ko = self.m_def + N + np.arange(self.m_ko)  # keep-out rows x (x, y, psi) of their knot
+        ko_r = np.repeat(ko, 3)
+        ko_c = np.repeat(self._pose_idx, self.slots, axis=0).ravel()
+        self.jac_rows = np.concatenate([r_blk.ravel(), r_blk.ravel(), rr.ravel(), lat, lat,
+                                        ko_r])
         self.jac_cols = np.concatenate([c0.ravel(), c1.ravel(), np.full(self.m_def, self.tidx),
-                                        self._u_idx, self._r_idx])
+                                        self._u_idx, self._r_idx, ko_c])
 
     def _hessian_pattern(self) -> None:
         """Lagrangian Hessian of g (both triangles): knot blocks, (k, k+1) blocks both ways,
@@ -135,10 +148,15 @@ class DockingNlp:
         k1_r = np.broadcast_to(kidx[:-1, :, None], (N, NKV, NKV))
         k1_c = np.broadcast_to(kidx[1:, None, :], (N, NKV, NKV))
         kt = kidx.ravel()
+        pi = self._pose_idx  # the keep-out rows' (x, y, psi) blocks of knots 1..N
+        pr = np.broadcast_to(pi[:, :, None], (N, 3, 3)).ravel() if self.slots else pi[:0, 0]
+        pc = np.broadcast_to(pi[:, None, :], (N, 3, 3)).ravel() if self.slots else pi[:0, 0]
         self.hess_rows = np.concatenate([kk_r.ravel(), k1_r.ravel(), k1_c.ravel(), kt,
-                                         np.full(kt.size, t), [t], self._u_idx, self._r_idx])
+                                         np.full(kt.size, t), [t], self._u_idx, self._r_idx,
+                                         pr])
         self.hess_cols = np.concatenate([kk_c.ravel(), k1_c.ravel(), k1_r.ravel(),
-                                         np.full(kt.size, t), kt, [t], self._r_idx, self._u_idx])
+                                         np.full(kt.size, t), kt, [t], self._r_idx, self._u_idx,
+                                         pc])
 
     def _cost_pattern(self) -> None:
         """Q's fixed pattern: the structural nonzeros of every quadratic cost at construction
@@ -164,9 +182,18 @@ class DockingNlp:
         return lb, ub
 
     def constraint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """lbg, ubg (m,): the defects equal 0, |u r| <= a_lat."""
+        """lbg, ubg (m,): the defects equal 0, |u r| <= a_lat, active keep-out slots >= 0."""
         lb = np.r_[np.zeros(self.m_def), np.full(self.N, -self.a_lat)]
-        return lb, -lb
+        ub = -lb
+        if self.m_ko:
+            act = self._ocp.keepout_active.ravel()
+            lb = np.r_[lb, np.where(act, 0.0, -np.inf)]
+            ub = np.r_[ub, np.full(self.m_ko, np.inf)]
+        return lb, ub
+
+    def keepout_params(self) -> np.ndarray:
+        """The keep-out slots' parameters (N, K, 4: dx, cx, cy, rho) as the program has them."""
+        return self._ocp.keepout_params
 
     def cost(self) -> NlpCost:
         """The cost as the program's quadratic and linear costs are now."""
@@ -205,6 +232,11 @@ class DockingNlp:
         z, w, T = self.split(x)
         ev = self.hs.evaluate(z, w, T, jac)
         g = np.concatenate([(ev["d"] / self.row_scale).ravel(), z[1:, U] * z[1:, R]])
+        if self.m_ko:
+            gk, gradk, Hk = slot_values(z[1:, [X, Y, PSI]][:, None, :],
+                                       self._ocp.keepout_params)
+            g = np.r_[g, gk.ravel()]
+            ev["keepout"] = (gradk, Hk)
         if not jac:
             return g, None, None
         rs = (1.0 / self.row_scale)[None, :, None]
@@ -213,6 +245,8 @@ class DockingNlp:
         DT = ev["DT"] / self.row_scale[None, :] * self.scale[self.tidx]
         vals = np.concatenate([D0.ravel(), D1.ravel(), DT.ravel(), z[1:, R] * self._su,
                                z[1:, U] * self._sr])
+        if self.m_ko:
+            vals = np.r_[vals, (ev["keepout"][0] * self._pose_sc).ravel()]
         return g, vals, ev
 
     def lagrangian_hessian(self, ev: dict, y: np.ndarray) -> np.ndarray:
@@ -224,9 +258,14 @@ class DockingNlp:
         Hkk = Hkk * ks[:, :, None] * ks[:, None, :]
         Hk1 = Hk1 * ks[:-1, :, None] * ks[1:, None, :]
         HkT = (HkT * ks * sT).ravel()
-        lat = y[self.m_def:] * self._su * self._sr
-        return np.concatenate([Hkk.ravel(), Hk1.ravel(), Hk1.ravel(), HkT, HkT,
-                               [HTT * sT * sT], lat, lat])
+        lat = y[self.m_def:self.m_def + N] * self._su * self._sr
+        parts = [Hkk.ravel(), Hk1.ravel(), Hk1.ravel(), HkT, HkT, [HTT * sT * sT], lat, lat]
+        if self.m_ko:
+            yk = y[self.m_def + N:].reshape(N, self.slots)
+            sc = self._pose_sc
+            parts.append((np.einsum("ks,ksij->kij", yk, ev["keepout"][1])
+                          * np.outer(sc, sc)[None]).ravel())
+        return np.concatenate(parts)
 
     # --- warm starts ----------------------------------------------------------------------------
     @staticmethod
@@ -254,8 +293,9 @@ class DockingNlp:
         D = out[:self.m_def].reshape(N, -1)
         out[:self.m_def] = self._interp_rows(D, np.arange(N) + 0.5,
                                              0.5 * (q[:-1] + q[1:])).ravel()
-        out[self.m_def:] = self._interp_rows(out[self.m_def:, None], np.arange(1.0, N + 1),
-                                             q[1:])[:, 0]
+        lat = slice(self.m_def, self.m_def + N)
+        out[lat] = self._interp_rows(out[lat, None], np.arange(1.0, N + 1), q[1:])[:, 0]
+        out[self.m_def + N:] = 0.0  # keep-out slots are chosen anew for every solve
         return out
 
     def objective(self, x: np.ndarray, cost: NlpCost) -> float:

@@ -61,6 +61,7 @@ from docking.dynamics import (
     Y,
 )
 from docking.guess import engagement_pose, kinematic_guess, reach_limit, reachability
+from docking.keepout import INACTIVE, FootprintDiscs, clearance, select_slots, slot_values
 from docking.nlp import DockingNlp, SolverStatus
 from models.errors import RlpfDockError
 from models.frames import Pose2, wrap_angle
@@ -69,6 +70,8 @@ from models.vehicle import VehicleSpec
 NZ = NX + 1  # collocation state: vehicle state + travelled distance s
 S = NX
 MAX_KNOTS = 400
+KEEPOUT_ROUNDS = 3  # solves with the keep-out slots re-selected on the last plan's knots
+KEEPOUT_TOL = 1e-3  # m, a plan may enter a keep-out radius by this much (the solvers' tolerance)
 
 
 class DockingInputError(RlpfDockError, ValueError):
@@ -91,6 +94,8 @@ class PlanStatus(StrEnum):
     TIME_LIMIT = "time_limit"  # real-time mode: stopped by the CPU-time limit (resumable)
     UNREACHABLE = "unreachable"  # near the edge of reachability: no plan, the reason names
     #   the binding limit (turn radius, lateral offset)
+    BLOCKED = "blocked"  # keep-out slots: the plan still passes an obstacle point closer than
+    #   its keep-out radius after KEEPOUT_ROUNDS re-selections of the slots
 
 
 # solver outcome -> plan status (a converged solve is SUCCESS until a plan check fails)
@@ -284,6 +289,12 @@ class OcpSettings:
     terminal_weight_yaw: float = 1e4  # 1/rad^2
     terminal_tol_pos: float = 0.01  # m
     terminal_tol_yaw: float = float(np.radians(0.3))  # rad
+    # obstacles (solve(..., obstacles=points)): keep-out slots per knot (docking/keepout.py;
+    # 0: the program has none and takes no obstacles), the margin kept around the truck's
+    # body (half of it around the forks) and the radius of an obstacle point (m)
+    keepout_slots: int = 0
+    keepout_margin: float = 0.06
+    keepout_point_radius: float = 0.0
 
 
 @dataclass
@@ -430,6 +441,12 @@ class DockingOcp:
                 f"entry speed must be in [0, {spec.docking_speed_max}] m/s, got {st.entry_speed}")
         self.N = int(st.knots)
         self.hs = HermiteSimpson(self.N, self.params)
+        if int(st.keepout_slots) != st.keepout_slots or st.keepout_slots < 0:
+            raise DockingInputError(
+                f"keepout_slots must be an integer >= 0, got {st.keepout_slots}")
+        self.discs = FootprintDiscs.from_spec(spec)
+        self.keepout_rho = self.discs.rho(st.keepout_margin, st.keepout_point_radius)
+        self.obstacles = np.zeros((0, 2))  # obstacle points (m, 2) in R of the current solve
         self._scales()
         self._build()
         self._solver = SnoptSolver() if st.solver == "snopt" else IpoptSolver()
@@ -500,6 +517,7 @@ class DockingOcp:
             b.evaluator().SetGradientSparsityPattern(self._sparsity(fn, nseg))
             b.evaluator().set_description(f"hs_defects_{k0}_{k1}")
             self.defect_bindings.append(b)
+        self._build_keepout()
         # costs
         w = self.weights
         self.lin_cost = prog.AddLinearCost(
@@ -515,6 +533,62 @@ class DockingOcp:
         # soft terminal pose (zero unless settings.terminal == "soft"; updated per solve)
         self.end_cost = prog.AddQuadraticCost(np.zeros((3, 3)), np.zeros(3),
                                               self.Zv[N, [X, Y, PSI]], is_convex=True)
+
+    def _build_keepout(self) -> None:
+        """The keep-out slots of knots 1..N (settings.keepout_slots each): their parameters
+        and activity, set by :meth:`_select_keepout` per solve, and one constraint binding
+        (for the NLP solver; the interface reads the same arrays through the DockingNlp)."""
+        N, K = self.N, int(self.settings.keepout_slots)
+        self.keepout_params = np.tile(np.asarray(INACTIVE, dtype=float), (N, K, 1))
+        self.keepout_active = np.zeros((N, K), dtype=bool)
+        self.keepout_binding = None
+        if K == 0:
+            return
+        sc = self.sz[[X, Y, PSI]]
+        nv = 3 * N
+
+        def evaluate(x: np.ndarray):
+            pose = x.reshape(N, 3) * sc
+            g, grad, _ = slot_values(pose[:, None, :], self.keepout_params)
+            J = np.zeros((N * K, nv))
+            rows = np.arange(N * K)
+            cols = 3 * np.repeat(np.arange(N), K)
+            for i in range(3):
+                J[rows, cols + i] = grad[..., i].ravel() * sc[i]
+            return g.ravel(), J
+
+        def constraint(x):
+            if x.dtype == object:
+                val, J = evaluate(ExtractValue(x).ravel())
+                return InitializeAutoDiff(val, J @ ExtractGradient(x)).ravel()
+            return evaluate(np.asarray(x, dtype=float))[0]
+
+        b = self.prog.AddConstraint(constraint, np.full(N * K, -np.inf), np.full(N * K, np.inf),
+                                    self.Zv[1:, [X, Y, PSI]].ravel())
+        b.evaluator().set_description("keepout_slots")
+        self.keepout_binding = b
+
+    def _select_keepout(self, x: np.ndarray) -> None:
+        """Fill the keep-out slots from the knot poses of the scaled vector x (a guess or a
+        plan): per knot the (disc, point) pairs of least clearance (docking.keepout)."""
+        if self.keepout_binding is None:
+            return
+        poses = x[self._zidx[1:][:, [X, Y, PSI]]] * self.sz[[X, Y, PSI]]
+        params, active = select_slots(self.obstacles, poses, self.discs, self.keepout_rho,
+                                      self.nlp.slots)
+        self.keepout_params[...] = params
+        self.keepout_active[...] = active
+        self.keepout_binding.evaluator().UpdateLowerBound(
+            np.where(active, 0.0, -np.inf).ravel())
+
+    def plan_clearance(self, plan: DockingPlan) -> float:
+        """Smallest clearance (m) of the plan's knots 1..N from the obstacle points: the
+        distance of a footprint disc's centre to a point less its keep-out radius (+inf
+        without obstacles)."""
+        if not len(self.obstacles) or not plan.z.size:
+            return float("inf")
+        return float(np.min(clearance(self.obstacles, plan.z[1:, [X, Y, PSI]], self.discs,
+                                      self.keepout_rho)))
 
     def _foh_quadratic(self) -> np.ndarray:
         """Q with a^T Q a = int_0^1 a(zeta)^2 dzeta for a first-order hold on the knots."""
@@ -668,12 +742,47 @@ class DockingOcp:
     def solve(self, start, pallet: Pose2 | tuple | np.ndarray, *,
               weights: OcpWeights | None = None, warm_start: bool = True,
               guess: tuple[np.ndarray, np.ndarray, float] | None = None,
-              options: SolveOptions | None = None) -> DockingPlan:
+              options: SolveOptions | None = None,
+              obstacles: np.ndarray | None = None) -> DockingPlan:
         """Plan from ``start`` (4 or 11 numbers in R) to the pallet X_RP; never raises for an
         infeasible target (see :class:`PlanStatus`), raises DockingInputError for bad input.
         ``options`` (per call, as Drake's ``Solve(prog, x0, solver_options)``): method,
         iteration budget, real-time limit, fallback; None: the settings' and the attributes
-        ``ipm_time_limit`` / ``nlp_fallback``."""
+        ``ipm_time_limit`` / ``nlp_fallback``. ``obstacles``: points (m, 2) in R the truck's
+        footprint keeps clear of (keep-out slots, ``settings.keepout_slots`` > 0); a plan that
+        still passes one after KEEPOUT_ROUNDS selections of the slots is BLOCKED."""
+        self.obstacles = self._check_obstacles(obstacles)
+        plan = self._solve_once(start, pallet, weights=weights, warm_start=warm_start,
+                                guess=guess, options=options)
+        for _ in range(KEEPOUT_ROUNDS - 1):
+            if plan.status is not PlanStatus.BLOCKED:
+                break
+            # the slots chosen on this plan's knots, solved from it
+            nxt = self._solve_once(start, pallet, guess=(plan.z, plan.w, plan.T),
+                                   options=options)
+            nxt.solve_time += plan.solve_time
+            nxt.cpu_time += plan.cpu_time
+            nxt.iterations = (nxt.iterations or 0) + (plan.iterations or 0)
+            plan = nxt
+        return plan
+
+    def _check_obstacles(self, obstacles) -> np.ndarray:
+        if obstacles is None:
+            return np.zeros((0, 2))
+        pts = np.asarray(obstacles, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+            raise DockingInputError(f"obstacles must be finite points (m, 2) in m, got an "
+                                    f"array of shape {pts.shape}")
+        if len(pts) and self.keepout_binding is None:
+            raise DockingInputError("obstacles given to a program without keep-out slots "
+                                    "(settings.keepout_slots = 0)")
+        return pts
+
+    def _solve_once(self, start, pallet, *, weights: OcpWeights | None = None,
+                    warm_start: bool = True,
+                    guess: tuple[np.ndarray, np.ndarray, float] | None = None,
+                    options: SolveOptions | None = None) -> DockingPlan:
+        """One solve of :meth:`solve` with the keep-out slots chosen on its first guess."""
         z0 = self.full_start(start)
         try:
             pal = pallet if isinstance(pallet, Pose2) else Pose2.from_array(pallet)
@@ -709,6 +818,7 @@ class DockingOcp:
         else:
             x0 = self._kinematic_vector(req, st.cold_guess_speeds[0])
         kinematic = None if guess is not None or warm else st.cold_guess_speeds
+        self._select_keepout(x0)
         plan = None
         if opts.method in INTERFACE_METHODS:
             plan = self._refined(self._solve_interface(opts, req, x0, kinematic), req, opts)
@@ -808,7 +918,8 @@ class DockingOcp:
         # (within the warm budget, not restarted: a refinement that does not converge from
         # the coarse plan is dropped, the next kinematic guess is cheaper)
         out = fine.solve(req.z0, req.pallet, warm_start=True, options=replace(
-            opts, fallback=False, restart=False, max_iter=min(opts.max_iter, st.ipm_max_iter)))
+            opts, fallback=False, restart=False, max_iter=min(opts.max_iter, st.ipm_max_iter)),
+            obstacles=self.obstacles)
         out.warm = False
         if out.status is PlanStatus.INACCURATE and levels > 1:
             out = fine._refined(out, replace(req, warm=False), opts, levels - 1)
@@ -837,7 +948,8 @@ class DockingOcp:
         fine = self._fine_twin()
         fine.set_weights(self.weights)
         out = fine.solve(req.z0, req.pallet, warm_start=False,
-                         options=replace(opts, fallback=False, alternate=False))
+                         options=replace(opts, fallback=False, alternate=False),
+                         obstacles=self.obstacles)
         out.solve_time += plan.solve_time
         out.cpu_time += plan.cpu_time
         out.iterations = (out.iterations or 0) + (plan.iterations or 0)
@@ -976,7 +1088,8 @@ class DockingOcp:
     def _check_plan(self, plan: DockingPlan) -> None:
         """The checks of a converged plan, in turn: the soft terminal's miss (TARGET_MISSED),
         the limits between the knots (LIMIT_VIOLATION), the integrated end error
-        (INACCURATE). Sets status and reason of the first that fails."""
+        (INACCURATE), the keep-out radii of the obstacle points at the knots (BLOCKED). Sets
+        status and reason of the first that fails."""
         st = self.settings
         if plan.end_miss[0] > st.terminal_tol_pos or plan.end_miss[1] > st.terminal_tol_yaw:
             plan.status = PlanStatus.TARGET_MISSED
@@ -1000,6 +1113,12 @@ class DockingOcp:
                 f"{epos * 100:.1f} cm / {np.degrees(eyaw):.2f} deg from the engagement pose "
                 f"(limits {st.accuracy_pos * 100:.1f} cm / {np.degrees(st.accuracy_yaw):.2f} "
                 f"deg)")
+            return
+        gap = self.plan_clearance(plan)
+        if gap < -KEEPOUT_TOL:
+            plan.status = PlanStatus.BLOCKED
+            plan.reason = (f"the plan passes {-gap * 100:.1f} cm inside the keep-out radius of "
+                           f"an obstacle point ({len(self.obstacles)} points)")
 
     def interface_solver(self, method: str):
         """The solver of :attr:`nlp` for ``method`` ("ipm" or "ipopt_exact"), built on first

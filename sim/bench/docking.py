@@ -145,16 +145,25 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
         failed = [r for r in rs if r["verdict"] == "FAILED"]
         why = Counter(r.get("refusal", "") for r in refused)
         cause = Counter(r.get("cause", "") for r in failed)
+        possible = [r for r in rs if not r.get("insertion_blocked")]
+        dk_p = sum(r["verdict"] == "DOCKED" for r in possible)
         outcome_rows.append([c, len(rs), dk, 100.0 * dk / len(rs),
                              ", ".join(f"{k} {v}" for k, v in sorted(why.items())) or "0",
                              ", ".join(f"{k} {v}" for k, v in sorted(cause.items())) or "0",
                              sum(r.get("cause") == "collision" for r in rs),
-                             sum(r.get("cause") == "wrong_pallet" for r in rs)])
+                             sum(r.get("cause") == "wrong_pallet" for r in rs),
+                             len(possible), 100.0 * dk_p / max(len(possible), 1),
+                             "PASS" if possible and dk_p / len(possible) >= 0.997 else "FAIL"])
     table("Closed-loop docking: outcome per class",
           ["class", "trials", "docked", "docked %", "refused (why)", "failed (cause)",
-           "contacts", "wrong pallets"], outcome_rows,
+           "contacts", "wrong pallets", "possible", "docked % of possible", ">= 99.7 %"],
+          outcome_rows,
           note="goal: docked >= 99.7 % where docking is possible, 0 contacts, 0 wrong "
-               "pallets; a refusal is a safe stop with a typed reason")
+               "pallets; a refusal is a safe stop with a typed reason. possible: the world's "
+               "straight insertion to the true pallet (engagement pose to docked pose, the "
+               "outline grown by the obstacle margin) is clear of every obstacle and other "
+               "pallet (sim.closed_loop.scenario.insertion_blocked); where it is not, no "
+               "docking exists and a refusal is the right answer")
     ok = [r for r in rows if r["verdict"] == "DOCKED"]
     li, hi = _abs(ok, "lat_ins"), _abs(ok, "head_ins")
     le, he = _abs(ok, "lat_end"), _abs(ok, "head_end")
@@ -194,8 +203,9 @@ def report(rows: list[dict], n: int, wall: float, workers: int, out: str | None)
     throughput_table(rows, wall, workers)
     bad = [r for r in rows if r["verdict"] != "DOCKED"]
     if bad:
-        table("Not docked", ["seed", "class", "verdict", "line"],
-              [[r["seed"], r.get("class", ""), r["verdict"], r.get("line", r.get("error", ""))]
+        table("Not docked", ["seed", "class", "verdict", "insertion (world)", "line"],
+              [[r["seed"], r.get("class", ""), r["verdict"],
+                r.get("insertion_blocked") or "clear", r.get("line", r.get("error", ""))]
                for r in bad],
               note="reproduce one: rlpf-dock bench docking --seeds "
                    + ",".join(str(r["seed"]) for r in bad[:10])

@@ -67,10 +67,18 @@ def bench_record(seed: int, cls: str, sc, res) -> dict:
     """The JSON-friendly figures of a finished trial (the bench's line; machine times under
     ``wall`` and ``cpu``: the rest reproduces)."""
     from docking.ocp import INTERFACE_METHODS
+    from sim.closed_loop.config import ControllerConfig
+    from sim.closed_loop.scenario import insertion_blocked
 
     s = res.summary()
     rs = [r for _, r in res.controller.results]
+    cfg = ControllerConfig()  # (run_docking's)
     return {"seed": seed, "class": cls, "scenario": sc.description, "success": s["success"],
+            # the world's verdict: the straight insertion to the true pallet is blocked, so
+            # no docking is possible (a refusal is then the right answer)
+            "insertion_blocked": insertion_blocked(sc, _vehicle("reference-forklift"),
+                                                   cfg.standoff, cfg.heel_gap,
+                                                   cfg.obstacle_margin),
             "verdict": s["verdict"], "cause": s["cause"], "refusal": s["refusal"],
             "line": s["line"], "contact": s["contact"], "reasons": s["reasons"],
             "lat_ins": s["lateral_at_insertion_mm"], "head_ins": s["heading_at_insertion_deg"],

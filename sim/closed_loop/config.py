@@ -99,6 +99,9 @@ class ControllerConfig:
     plan_accuracy_yaw_deg: float = 1.0  # deg    next re-plan corrects it; the OCP's own: 1 cm)
     obstacle_margin: float = 0.06  # m, laser returns kept this far from the truck body's
     # outline (half of it from the fork blades) along the rest of the plan and the insertion
+    keepout_slots: int = 3  # a plan whose swept footprint is not clear is solved again with
+    # the laser's returns as keep-out constraints of the OCP, this many slots per knot (and
+    # its re-plans after it, docking/keepout.py); 0: such a plan is refused at once
     # fallbacks
     stale_time: float = 1.0  # s without a filter update: the estimate is stale, slow down
     stop_time: float = 4.0  # s without a filter update: stop (with the tips within

@@ -69,6 +69,8 @@ from sim.closed_loop.planner import DockingPlanner, PlannedTrajectory, PlanResul
 from sim.closed_loop.pose_filter import PalletEstimate
 
 CONTROL_RATE_HZ = 50.0
+KEEPOUT_REACH = 1.0  # m, obstacle points kept for the keep-out constraints: within the
+# distance to the pallet plus this of the truck (the path stays near that disc)
 
 
 class Phase(StrEnum):
@@ -137,6 +139,8 @@ class ControllerState:
     # occupied cells of the laser's returns in O (clearance.add_scan)
     scan_stamp: float = -np.inf  # s, the last scan added
     blocked: str = ""  # what blocks the running plan ('' clear)
+    keepout: bool = False  # plans keep the laser's returns out of the footprint (keep-out
+    # constraints of the OCP), since a plan without them was blocked
     busy_until: float = -np.inf  # s, sim time until which the solver is still busy with
     # the last re-solve (its modelled time beyond one period)
     command: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -390,7 +394,7 @@ class DockingController(LeafSystem):
                 return  # no plan yet: wait (braking) before the next cold attempt
             s.last_cold = t
             at_rest = abs(z[U]) < 0.05
-            res = self._plan(t, rest_state(z) if at_rest else z, X_OP, warm=False)
+            res = self._plan(t, rest_state(z) if at_rest else z, X_OP, warm=False, s=s)
             res.at_rest = at_rest
             if not at_rest:
                 self._judge_budget(res)
@@ -398,6 +402,10 @@ class DockingController(LeafSystem):
             res = self._replan_moving(s, z, t, X_OP)
         if res.ok:
             hit = self.blocked(s, PlannedTrajectory(res.plan, self.params), 0.0, X_OP, z)
+            if hit and not s.keepout and cfg.keepout_slots > 0:
+                res = self._around(s, z, t, X_OP, res, hit)
+                hit = self.blocked(s, PlannedTrajectory(res.plan, self.params), 0.0, X_OP,
+                                   z) if res.ok else ""
             if hit:
                 res.ok, res.status, res.plan = False, "blocked", None
                 res.reason = f"the plan's swept footprint is not clear: {hit}"
@@ -421,7 +429,7 @@ class DockingController(LeafSystem):
         limit = min(cfg.warm_time_limit, budget)
         if cfg.deterministic:
             limit += max(cfg.max_pending - s.pending, 0) * self.replan_period
-        res = self._plan(t, self._start_state(s, z, t), X_OP, time_limit=limit)
+        res = self._plan(t, self._start_state(s, z, t), X_OP, time_limit=limit, s=s)
         if res.compute_time > self.replan_period:
             s.busy_until = t + res.compute_time - self.replan_period  # the solver was busy
         if res.deterministic and res.ok and res.compute_time > budget and \
@@ -436,7 +444,7 @@ class DockingController(LeafSystem):
             # far from the end (the estimate moved, the warm start is poor): one cold
             # solve in what is left of the budget (its checks included)
             cold = self._plan(t, z, X_OP, warm=False, time_limit=left - (
-                cfg.plan_check_time if res.deterministic else 0.0))
+                cfg.plan_check_time if res.deterministic else 0.0), s=s)
             for k in ("solve_time", "cpu_time", "model_time", "iterations"):
                 setattr(cold, k, getattr(cold, k) + getattr(res, k))
             cold.retry = True
@@ -444,13 +452,47 @@ class DockingController(LeafSystem):
         self._judge_budget(res)
         return res
 
+    def _around(self, s: ControllerState, z: np.ndarray, t: float, X_OP: Pose2,
+                res: PlanResult, hit: str) -> PlanResult:
+        """A plan whose swept footprint is not clear solved again with the laser's returns as
+        keep-out constraints, from that plan (cold on the program with keep-out slots, from
+        the same start; while a plan runs, within the re-plan budget); the plans after it
+        keep them (``s.keepout``). No plan around them is ``blocked`` (refused at rest). The
+        times and iterations of both solves are counted."""
+        s.keepout = True
+        s.events.append((t, f"plan not clear ({hit}): planned around the laser's returns"))
+        limit = None if s.traj is None else self.cfg.solve_budget
+        out = self._plan(t, res.plan.start, X_OP, warm=False, time_limit=limit, s=s,
+                         guess=res.plan)
+        for k in ("solve_time", "cpu_time", "model_time", "iterations"):
+            setattr(out, k, getattr(out, k) + getattr(res, k))
+        out.at_rest, out.retry = res.at_rest, res.retry
+        if not out.ok:
+            out.reason = f"{hit}; no plan around it ({out.status}: {out.reason})"
+            out.status = "blocked"
+        return out
+
+    def obstacle_points(self, s: ControllerState, X_OP: Pose2, z: np.ndarray,
+                        reach: float) -> np.ndarray:
+        """The occupied cells (n, 2, in O) within ``reach`` m of the truck, the target's own
+        returns (its outline grown by TARGET_PAD and 3 sigma of the estimate) left out."""
+        pad = clearance.TARGET_PAD + 3.0 * (s.sd_xy + self.target_size[0] * s.sd_yaw)
+        return clearance.obstacle_points(s.occupancy, X_OP, self.target_size,
+                                         np.array([z[X], z[Y]]), reach, pad)
+
     def _plan(self, t: float, z: np.ndarray, X_OP: Pose2, warm: bool = True,
-              time_limit: float | None = None) -> PlanResult:
+              time_limit: float | None = None, s: ControllerState | None = None,
+              guess=None) -> PlanResult:
         """The planner's answer at time t, or an injected solver fault's (fail at once, or
-        run into the limit: the whole budget spent, no plan)."""
+        run into the limit: the whole budget spent, no plan); with ``s.keepout`` the laser's
+        returns are keep-out constraints."""
         mode = None if self.faults is None else self.faults.solver_mode(t)
         if mode is None:
-            return self.planner.plan(z, X_OP, warm=warm, time_limit=time_limit)
+            kw = {} if guess is None else {"guess": guess}
+            if s is not None and s.keepout:
+                reach = float(np.hypot(X_OP.x - z[X], X_OP.y - z[Y])) + KEEPOUT_REACH
+                kw["obstacles"] = self.obstacle_points(s, X_OP, z, reach)
+            return self.planner.plan(z, X_OP, warm=warm, time_limit=time_limit, **kw)
         cfg = self.cfg
         limit = float(time_limit if time_limit is not None
                       else cfg.warm_time_limit if warm else cfg.cold_time_limit)
@@ -518,10 +560,7 @@ class DockingController(LeafSystem):
         poses = clearance.swept_poses(traj, tau, X_OE, X_OD)
         centre = np.array([z[X], z[Y]])
         reach = float(np.max(np.hypot(*(poses[:, :2] - centre).T))) + 4.0
-        # the target's own returns: its outline grown by 3 sigma of the estimate
-        pad = clearance.TARGET_PAD + 3.0 * (s.sd_xy + self.target_size[0] * s.sd_yaw)
-        pts = clearance.obstacle_points(s.occupancy, X_OP, self.target_size, centre, reach,
-                                        pad)
+        pts = self.obstacle_points(s, X_OP, z, reach)
         hit = clearance.first_hit(pts, poses, self.boxes)
         if hit is None:
             return ""

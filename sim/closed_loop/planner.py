@@ -112,8 +112,10 @@ class DockingPlanner:
                                     start_unmeasured="plan",
                                     accuracy_pos=cfg.plan_accuracy_pos,
                                     accuracy_yaw=float(np.radians(cfg.plan_accuracy_yaw_deg)))
-        self.ocp = DockingOcp(spec, self.settings, weights=self.weights(cfg), params=params)
-        self.ocp.prepare(levels=0)  # IPOPT built here, not inside the first plan's CPU time
+        self.plain = DockingOcp(spec, self.settings, weights=self.weights(cfg), params=params)
+        self.plain.prepare(levels=0)  # IPOPT built here, not inside the first plan's CPU time
+        self.ocp = self.plain  # the program of the last call (plain or with keep-out slots)
+        self._keepout: DockingOcp | None = None  # built on first use
         self.has_plan = False
         self.last_options: SolveOptions | None = None  # of the last call (for inspection)
         self._cold_options = dict(self.ocp.solver_options)
@@ -131,7 +133,7 @@ class DockingPlanner:
         limit = float(time_limit if time_limit is not None
                       else cfg.warm_time_limit if warm else cfg.cold_time_limit)
         unhurried = not warm and limit >= cfg.cold_time_limit
-        st = self.settings
+        st = self.settings if self.ocp is self.plain else self._keepout_settings
         # a hurried cold solve (a retry while moving) tries the first kinematic guess only
         self.ocp.settings = st if unhurried or warm else replace(
             st, cold_guess_speeds=st.cold_guess_speeds[:1])
@@ -159,16 +161,34 @@ class DockingPlanner:
         return OcpWeights(w_time=cfg.w_time, w_dist=cfg.w_dist, w_steer=cfg.w_steer)
 
     def set_weights(self, cfg: ControllerConfig) -> None:
-        """New cost weights, changed in place in the existing program."""
-        self.ocp.set_weights(self.weights(cfg))
+        """New cost weights, changed in place in the existing programs."""
+        for ocp in (self.plain, self._keepout):
+            if ocp is not None:
+                ocp.set_weights(self.weights(cfg))
 
     def engagement(self, X_OP: Pose2) -> Pose2:
         """X_OV at the OCP's end: fork tips ``standoff`` before the face, on the pocket axis."""
         return engagement_pose(X_OP, self.spec, self.cfg.standoff)
 
+    def keepout_ocp(self) -> DockingOcp:
+        """The program with keep-out slots (built on first use): the occupied cells' centres
+        and the controller's margin, as its swept-footprint check has them."""
+        if self._keepout is None:
+            st = replace(self.settings, keepout_slots=int(self.cfg.keepout_slots),
+                         keepout_margin=float(self.cfg.obstacle_margin),
+                         keepout_point_radius=0.0)
+            self._keepout_settings = st
+            self._keepout = DockingOcp(self.spec, st, weights=self.weights(self.cfg),
+                                       params=self.params)
+            self._keepout.prepare(levels=0)
+        return self._keepout
+
     def plan(self, z0: np.ndarray, X_OP: Pose2, warm: bool = True,
-             time_limit: float | None = None) -> PlanResult:
-        """Solve from the estimated state z0 (11, in O) to the pallet X_OP.
+             time_limit: float | None = None, obstacles: np.ndarray | None = None,
+             guess: DockingPlan | None = None) -> PlanResult:
+        """Solve from the estimated state z0 (11, in O) to the pallet X_OP; with
+        ``obstacles`` (points (m, 2) in O) on the program with keep-out slots, from ``guess``
+        (a plan: cold from its trajectory) when given.
 
         A warm re-solve (from the last successful plan) gets a solver time limit of
         ``warm_time_limit`` s; the first plan, and the first after :meth:`reset`, is cold
@@ -179,11 +199,16 @@ class DockingPlanner:
         z = np.array(z0, dtype=float).ravel()[:NX]
         z[U] = float(np.clip(z[U], 0.0, self.spec.docking_speed_max))
         t0, c0 = time.perf_counter(), time.process_time()
-        use_warm = bool(warm and self.has_plan)
+        self.ocp = self.plain if obstacles is None else self.keepout_ocp()
+        use_warm = bool(warm and self.has_plan and guess is None)
         _, options = self._limit(use_warm, time_limit)
+        if obstacles is not None:  # (SNOPT's quasi-Newton fallback: seconds, measured to fail
+            options = replace(options, fallback=False)  # where both exact-Hessian solvers do)
         self.last_options = options
         try:
-            plan = self.ocp.solve(z, X_OP, warm_start=use_warm, options=options)
+            plan = self.ocp.solve(
+                z, X_OP, warm_start=use_warm, options=options, obstacles=obstacles,
+                guess=None if guess is None else (guess.z, guess.w, guess.T))
         except (RlpfDockError, RuntimeError, ValueError) as e:
             res = PlanResult(False, "error", f"{type(e).__name__}: {e}", 0.0)
             plan = None
@@ -222,5 +247,7 @@ class DockingPlanner:
         return iterations * cfg.iteration_time + nlp + cfg.plan_check_time
 
     def reset(self) -> None:
-        self.ocp.reset_warm_start()
+        for ocp in (self.plain, self._keepout):
+            if ocp is not None:
+                ocp.reset_warm_start()
         self.has_plan = False

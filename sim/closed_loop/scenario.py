@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from docking.guess import engagement_pose
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
 from sim.as_built import as_built_world
@@ -240,3 +241,44 @@ def docking_scenario(name: str, seed: int, spec: VehicleSpec):
     from sim.closed_loop.laser import default_X_VL
 
     return from_catalogue(name, seed, spec, default_X_VL(spec))
+
+
+def insertion_blocked(scenario: DockingScenario, spec: VehicleSpec, standoff: float,
+                      heel_gap: float, margin: float) -> str:
+    """The world's verdict on whether the target can be docked at all (the judge's truth,
+    not the controller's knowledge): the straight insertion every docking ends with, from
+    the engagement pose (fork tips ``standoff`` m before the true face, on the pocket axis) to
+    the docked pose (heels ``heel_gap`` m before it), with the truck's outline grown by
+    ``margin`` (half of it around the forks, as the controller's clearance check), against
+    the outlines of every obstacle and other pallet. Returns what blocks it ('' when clear or
+    when there is no target)."""
+    if scenario.target is None:
+        return ""
+    scene = scenario.scene
+    X_WP = scene.pallets[scenario.target].X_WP
+    X_WE = engagement_pose(X_WP, spec, standoff)
+    X_WD = X_WP @ Pose2(-heel_gap - spec.forks.heel_x, 0.0, 0.0)
+    poses = clearance.swept_poses(None, 0.0, X_WE, X_WD, step=0.02)
+    boxes = clearance.footprint_boxes(spec, margin)
+    for ob in scene.obstacles:
+        for sol in ob.solids:
+            hit = clearance.first_hit(_dense_outline(sol.outline_W()), poses, boxes)
+            if hit is not None:
+                return f"{ob.label or ob.kind} within {margin * 100:.0f} cm of the {hit[1]}"
+    for j, pal in enumerate(scene.pallets):
+        if j == scenario.target:
+            continue
+        for sol in pal.solids():
+            hit = clearance.first_hit(_dense_outline(sol.outline_W()), poses, boxes)
+            if hit is not None:
+                return f"pallet {j} within {margin * 100:.0f} cm of the {hit[1]}"
+    return ""
+
+
+def _dense_outline(poly: np.ndarray, step: float = 0.02) -> np.ndarray:
+    """Points every ``step`` m along a closed polygon (k, 2)."""
+    out = []
+    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        n = max(1, int(np.ceil(np.hypot(*(b - a)) / step)))
+        out.append(a + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (b - a))
+    return np.concatenate(out)
