@@ -31,7 +31,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target", default=None, metavar="X,Y,YAW_DEG[,SD_XY,SD_YAW_DEG]",
                    help="the pallet to dock into: its entry-face pose in the world (m, deg) "
-                        "and 1-sigma uncertainty (m, deg); default: the scenario's")
+                        "and 1-sigma uncertainty (m, deg), or 'nearest' (the nearest pallet "
+                        "the laser finds); default: the scenario's")
     p.add_argument("--config", default=None, help="config YAML (from 'tune')")
     p.add_argument("--config-text", default=None,
                    help="config YAML text, applied after --config (e.g. "
@@ -93,7 +94,7 @@ def setup_run(args: argparse.Namespace):
 
     from models.vehicle import load_vehicle
     from sim.closed_loop.config import SolveBudget, load_config
-    from sim.closed_loop.scenario import docking_scenario, name_target
+    from sim.closed_loop.scenario import docking_scenario, name_nearest, name_target
 
     if not 0.0 <= args.param_error <= 0.5:
         raise RlpfDockError("--param-error must be in [0, 0.5]")
@@ -104,7 +105,9 @@ def setup_run(args: argparse.Namespace):
                              param_error=args.param_error)
     spec = load_vehicle(run_cfg.vehicle)
     scenario = docking_scenario(args.scenario, args.seed, spec)
-    if args.target:
+    if args.target == "nearest":
+        scenario = name_nearest(scenario, spec)
+    elif args.target:
         scenario = name_target(scenario, *parse_target(args.target))
     return cfg, run_cfg, scenario
 

@@ -127,6 +127,8 @@ class ControllerConfig:
     max_backoffs: int = 3  # back-offs before the controller refuses (no safe approach)
     refuse_after: float = 12.0  # s stopped at rest without a way on: refuse (the stop's why)
     ambiguous_stop: int = 5  # scans in a row with two detections equally likely the target
+    acquire_timeout: float = 5.0  # s at rest to choose "the nearest pallet" as the target
+    # (FilterConfig.acquire_*): none found by then is target_not_found
     # (filter.ambiguity_ratio): stop; refused when it does not clear
     timeout: float = 60.0  # s of simulated time before the run is aborted
 
@@ -215,6 +217,13 @@ class FilterConfig:
     # bias), estimated as a 4th state: in O the pallet turns about the truck at that rate
     # (0: not estimated, X_OP a random walk only)
     drift_rate_walk: float = 1e-4  # rad/s per sqrt(s), random walk of that rate
+    # a target named "the nearest pallet" (no prior pose): of the pallets detected within
+    # acquire_range m of the truck in its first acquire_scans scans (and after), the nearest
+    # seen twice or more, when the next is at least nearest_margin m farther (else the scan
+    # is ambiguous); its last detection is then the target's prior, as a named pose would be
+    acquire_scans: int = 5
+    acquire_range: float = 8.0
+    nearest_margin: float = 0.3
 
 
 @dataclass

@@ -139,6 +139,7 @@ class ControllerState:
     # occupied cells of the laser's returns in O (clearance.add_scan)
     scan_stamp: float = -np.inf  # s, the last scan added
     blocked: str = ""  # what blocks the running plan ('' clear)
+    acquired: bool = True  # False while the target "the nearest pallet" is not chosen
     keepout: bool = False  # plans keep the laser's returns out of the footprint (keep-out
     # constraints of the OCP), since a plan without them was blocked
     busy_until: float = -np.inf  # s, sim time until which the solver is still busy with
@@ -257,6 +258,7 @@ class DockingController(LeafSystem):
         s.estimate_age = est.age(t)
         s.sd_xy = float(np.sqrt(max(np.max(np.linalg.eigvalsh(est.cov[:2, :2])), 0.0)))
         s.ambiguous = int(getattr(est, "ambiguous_in_row", 0))
+        s.acquired = bool(getattr(est, "acquired", True))
 
     def _set_phase(self, s: ControllerState, phase: Phase, t: float, why: str) -> None:
         phase = Phase(phase)
@@ -281,11 +283,27 @@ class DockingController(LeafSystem):
     def _supervise(self, s: ControllerState, z: np.ndarray, t: float) -> None:
         """Re-plan tick: the checks that stop any motion towards the pallet, then the
         handler of the phase."""
+        if not s.acquired:
+            self._on_acquire(s, t)
+            return
         if s.phase in (Phase.APPROACH, Phase.INSERT) and self._must_stop(s, z, t):
             return
         {Phase.APPROACH: self._on_approach, Phase.INSERT: self._on_insert,
          Phase.STOP: self._on_stop, Phase.BACKOFF: self._on_backoff,
          Phase.DONE: _idle, Phase.REFUSED: _idle}[s.phase](s, z, t)
+
+    def _on_acquire(self, s: ControllerState, t: float) -> None:
+        """At rest while the filter chooses "the nearest pallet" as the target: refuse when
+        the nearest two stay equally near (``ambiguous_stop`` scans in a row) or none is
+        found within ``acquire_timeout`` s."""
+        if s.phase is not Phase.APPROACH:
+            return
+        if s.ambiguous >= self.ambiguous_stop:
+            self._refuse(s, t, Refusal.TARGET_AMBIGUOUS, f"{s.ambiguous} scans in a row with "
+                         f"two pallets equally near: which is the nearest is not clear")
+        elif t >= self.cfg.acquire_timeout:
+            self._refuse(s, t, Refusal.TARGET_NOT_FOUND, f"no pallet found within "
+                         f"{self.cfg.acquire_timeout:.0f} s to be the nearest")
 
     def _must_stop(self, s: ControllerState, z: np.ndarray, t: float) -> bool:
         """Stop (True) when the target is ambiguous, too uncertain to enter near the face, or

@@ -156,8 +156,10 @@ def build_closed_loop(scenario: DockingScenario, ctrl: ControllerConfig | None =
     finder = PalletFinder(sorted(types), scanner)
     perc = b.AddSystem(PerceptionSystem(finder, scanner, X_VL, run.perception_latency,
                                         camera_spec))
-    filt = b.AddSystem(PalletFilterSystem(scenario.prior_X_WP, run.filter, scanner.scan_period,
-                                          run.perception_latency + 1e-3, scenario.prior_sd))
+    prior = None if scenario.target_nearest else scenario.prior_X_WP
+    filt = b.AddSystem(PalletFilterSystem(prior, run.filter, scanner.scan_period,
+                                          run.perception_latency + 1e-3, scenario.prior_sd,
+                                          tip_x=spec.forks.tip_x))
     tm = (scenario.scene.pallets[scenario.target].model if scenario.target is not None
           else None)
     ctl = b.AddSystem(DockingController(spec, ctrl_params, ctrl, planner, X_VL,

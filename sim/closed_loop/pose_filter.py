@@ -14,6 +14,8 @@ Association (the target's identity): of a scan's detections the one nearest to t
 (Mahalanobis) is fused only when it is unambiguous -- the next one inside the gate is
 ``ambiguity_ratio`` times farther (d^2); else nothing is fused and the scan counts as
 ambiguous (``ambiguous_in_row``; the controller stops and, if it does not clear, refuses).
+A target named "the nearest pallet" has no prior pose: it is acquired first (see
+:meth:`PalletPoseFilter.acquire`), and the acquired detection is its prior from then on.
 A track is started (its first detection) and re-started (``reinit_after`` rejections in a row)
 only on a detection inside the gate of the target's prior (its pose and uncertainty as given,
 with the odometry drift since added, not the drift rate's growth): never on a neighbour seen
@@ -29,7 +31,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from docking.dynamics import NX, X, Y
+from docking.dynamics import NX, PSI, X, Y
 from models.frames import Pose2, wrap_angle
 from sim.closed_loop.config import FilterConfig
 from sim.closed_loop.perception import PerceptionOutput
@@ -49,6 +51,8 @@ class PalletEstimate:
     ambiguous_in_row: int = 0  # scans in a row whose nearest detection was ambiguous
     n_ambiguous: int = 0  # such scans in all
     reinits: int = 0
+    acquired: bool = True  # False while a target named "the nearest pallet" is not yet
+    # chosen (mean and cov are then meaningless)
 
     @property
     def X_OP(self) -> Pose2:
@@ -72,22 +76,29 @@ class PalletEstimate:
         cost more than the filter.)"""
         return PalletEstimate(self.mean.copy(), self.cov.copy(), self.stamp, self.n_used,
                               self.n_rejected, self.last_d2, list(self.history),
-                              self.ambiguous_in_row, self.n_ambiguous, self.reinits)
+                              self.ambiguous_in_row, self.n_ambiguous, self.reinits,
+                              self.acquired)
 
 
 class PalletPoseFilter:
     """The filter itself (no Drake): ``predict(distance)``, ``update(z, R, t) -> bool``."""
 
-    def __init__(self, prior: Pose2, cfg: FilterConfig,
+    def __init__(self, prior: Pose2 | None, cfg: FilterConfig,
                  prior_sd: tuple[float, float] | None = None):
-        """``prior``: the target's pose in O; ``prior_sd`` (m, rad) its 1-sigma uncertainty
-        (default the config's ``prior_sd_xy``, ``prior_sd_yaw``)."""
+        """``prior``: the target's pose in O (None: the nearest pallet, acquired from the
+        first scans); ``prior_sd`` (m, rad) its 1-sigma uncertainty (default the config's
+        ``prior_sd_xy``, ``prior_sd_yaw``)."""
         self.cfg = cfg
         self.rejected_in_row = 0
+        self.seen: list = []  # while acquiring: (z, R, hits) per pallet seen
+        self.scans_seen = 0  # scans with a detection while acquiring
+        self.acquired_from: tuple | None = None  # (truck position, target's distance) then
+        self.rival_hits = 0  # detections since of another pallet about as near from there
         sd_xy, sd_yaw = prior_sd if prior_sd is not None else (cfg.prior_sd_xy,
                                                                cfg.prior_sd_yaw)
         self.est = PalletEstimate(
-            prior.to_array(), np.diag([sd_xy ** 2, sd_xy ** 2, sd_yaw ** 2]))
+            np.zeros(3) if prior is None else prior.to_array(),
+            np.diag([sd_xy ** 2, sd_xy ** 2, sd_yaw ** 2]), acquired=prior is not None)
         self.prior_mean = self.est.mean.copy()  # the target as the user named it, with the
         self.prior_cov = self.est.cov.copy()  # odometry drift since: the re-start gate
         self.rate = 0.0  # rad/s, the yaw drift rate of O (X_OP turns about the truck)
@@ -129,7 +140,8 @@ class PalletPoseFilter:
         new.est = self.est.__deepcopy__({})
         new._P = self._P.copy()
         new.prior_mean, new.prior_cov = self.prior_mean.copy(), self.prior_cov.copy()
-        return new
+        new.seen = list(self.seen)
+        return new  # (acquired_from: replaced, never changed in place)
 
     def __deepcopy__(self, memo) -> PalletPoseFilter:
         return self.copy()  # (the config is shared: it is never changed)
@@ -156,11 +168,67 @@ class PalletPoseFilter:
                 return None, True
         return best, False
 
-    def step(self, detections: list, t: float) -> None:
-        """Associate one scan's detections and fuse the target's (see the module)."""
+    def acquire(self, detections: list, p_OV: np.ndarray, t: float) -> None:
+        """One scan towards choosing the nearest pallet as the target. The detections within
+        ``acquire_range`` of the truck (at ``p_OV``, m in O) are gathered into pallets (one
+        per gate); from the ``acquire_scans``-th scan with any on, the pallets seen in two
+        scans or more are ranked by distance: the nearest is the target when the next is
+        ``nearest_margin`` m farther, else the scan is ambiguous (a pallet seen in single
+        scans only, at range, still counts: the choice waits for it). The chosen pallet's
+        last detection, its covariance inflated as a measurement, is the target's prior and
+        the track's first detection."""
+        c, e = self.cfg, self.est
+        for z, R, *_ in detections:
+            z = np.asarray(z, dtype=float)
+            if np.hypot(*(z[:2] - p_OV)) <= c.acquire_range:
+                self._gather(z, R)
+        self.scans_seen += bool(detections)
+        if self.scans_seen < c.acquire_scans or not self.seen:
+            return
+        d = np.array([np.hypot(*(g[0][:2] - p_OV)) for g in self.seen])
+        hits = np.array([g[2] for g in self.seen])
+        order = np.argsort(d, kind="stable")
+        best = int(order[0])
+        rivals = [k for k in order[1:] if d[k] - d[best] < c.nearest_margin]
+        if hits[best] < 2 or rivals:
+            e.ambiguous_in_row += bool(rivals)
+            e.n_ambiguous += bool(rivals)
+            return
+        z, R, _ = self.seen[best]
+        self.acquired_from = (np.array(p_OV, dtype=float), float(d[best]))
+        cov = self.measurement_cov(R) * 4.0
+        self.prior_mean, self.prior_cov = z.copy(), cov.copy()
+        e.mean, e.cov, e.acquired, e.ambiguous_in_row = z.copy(), cov.copy(), True, 0
+        self._P[:3, :3] = cov
+        self._P[:3, 3] = self._P[3, :3] = 0.0
+        e.stamp = float(t)
+        e.n_used += 1
+        e.history.append((t, *z, True))
+
+    def _gather(self, z: np.ndarray, R: np.ndarray) -> None:
+        """A detection into the pallet whose last detection's gate holds it (its latest
+        pose and hits), or as a new pallet."""
+        for k, (z0, R0, n) in enumerate(self.seen):
+            nu = z - z0
+            nu[2] = float(wrap_angle(nu[2]))
+            S = self.measurement_cov(R) + self.measurement_cov(R0)
+            if float(nu @ np.linalg.solve(S, nu)) < self.cfg.gate_chi2:
+                self.seen[k] = (z, R, n + 1)
+                return
+        self.seen.append((z, R, 1))
+
+    def step(self, detections: list, t: float, p_OV: np.ndarray | None = None) -> None:
+        """Associate one scan's detections and fuse the target's (see the module); while the
+        nearest pallet is being acquired (the truck at ``p_OV``), :meth:`acquire`."""
         if not detections:
             return
+        if not self.est.acquired:
+            if p_OV is not None:
+                self.acquire(detections, np.asarray(p_OV, dtype=float), t)
+            return
         k, ambiguous = self.associate(detections)
+        if self.acquired_from is not None:
+            ambiguous = self._rival(detections, k) or ambiguous
         e = self.est
         if ambiguous:
             e.ambiguous_in_row += 1
@@ -168,6 +236,19 @@ class PalletPoseFilter:
             return
         e.ambiguous_in_row = 0
         self.update(detections[k][0], detections[k][1], t)
+
+    def _rival(self, detections: list, k: int | None) -> bool:
+        """For an acquired "nearest pallet": a detection (not the target's ``k``, outside the
+        prior's gate) of a pallet less than ``nearest_margin`` farther from where the target
+        was chosen than the target was: a pallet not seen then (at range) may be the nearest.
+        From its second such detection on, every scan is ambiguous (the controller stops)."""
+        p0, d0 = self.acquired_from
+        for j, (z, R, *_) in enumerate(detections):
+            if j != k and self.prior_d2(z, R) > self.cfg.gate_chi2 and \
+                    np.hypot(*(np.asarray(z[:2]) - p0)) < d0 + self.cfg.nearest_margin:
+                self.rival_hits += 1
+                break
+        return self.rival_hits >= 2
 
     def measurement_cov(self, R: np.ndarray) -> np.ndarray:
         c = self.cfg
@@ -244,9 +325,12 @@ class PalletFilterSystem(LeafSystem):
     counters) and the last odometry position and detection stamp are abstract state: a fresh
     Context starts from the prior."""
 
-    def __init__(self, prior: Pose2, cfg: FilterConfig, period: float, offset: float,
-                 prior_sd: tuple[float, float] | None = None):
+    def __init__(self, prior: Pose2 | None, cfg: FilterConfig, period: float, offset: float,
+                 prior_sd: tuple[float, float] | None = None, tip_x: float = 0.0):
+        """``tip_x``: m ahead of the truck's reference point, the point "the nearest pallet"
+        is nearest to (the fork tips)."""
         super().__init__()
+        self.tip_x = float(tip_x)
         self.set_name("pallet_filter")
         self.prototype = PalletPoseFilter(prior, cfg, prior_sd)
         self._det_port = self.DeclareAbstractInputPort("detections",
@@ -268,7 +352,7 @@ class PalletFilterSystem(LeafSystem):
         e = self.filter_of(context).est
         out.set_value(PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used,
                                      e.n_rejected, e.last_d2, e.history, e.ambiguous_in_row,
-                                     e.n_ambiguous, e.reinits))
+                                     e.n_ambiguous, e.reinits, e.acquired))
 
     def _update(self, context, state) -> None:
         z = self._z_port.Eval(context)
@@ -282,6 +366,7 @@ class PalletFilterSystem(LeafSystem):
         det: PerceptionOutput = self._det_port.Eval(context)
         if det.stamp > last["stamp"]:
             last["stamp"] = det.stamp
-            filt.step(det.detections, det.stamp)
+            tip = p + self.tip_x * np.array([np.cos(z[PSI]), np.sin(z[PSI])])
+            filt.step(det.detections, det.stamp, tip)
         state.get_mutable_abstract_state(int(self._filter)).set_value(filt)
         state.get_mutable_abstract_state(int(self._last)).set_value(last)

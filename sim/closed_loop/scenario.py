@@ -44,6 +44,8 @@ class DockingScenario:
     # (None: the filter config's prior_sd_xy, prior_sd_yaw)
     changes: tuple = ()  # (time s, Scene from then on), in time order: the world changing
     # during the run (sim.closed_loop.faults: a pallet pushed, a second pallet appearing)
+    target_nearest: bool = False  # the target is "the nearest pallet" (no pose given: the
+    # filter acquires it, prior_X_WP is not used)
 
     def scene_at(self, t: float) -> Scene:
         """The world at time t (s): the last change at or before t, else ``scene``."""
@@ -75,6 +77,19 @@ def name_target(sc: DockingScenario, X_WT: Pose2,
                     description=sc.description + f"; target named at ({X_WT.x:.2f}, "
                     f"{X_WT.y:.2f}, {np.degrees(X_WT.yaw):.1f} deg)"
                     + ("" if target is not None else ": no pallet there"))
+
+
+def name_nearest(sc: DockingScenario, spec: VehicleSpec) -> DockingScenario:
+    """The scenario with the target named "the nearest pallet" (of the finder's type): the
+    judged target is the scene pallet whose entry-face centre is nearest to the truck's fork
+    tips at the start, the rule the filter acquires it by (FilterConfig.acquire_*)."""
+    from dataclasses import replace as _replace
+
+    p0 = sc.X_WV0 @ np.array([spec.forks.tip_x, 0.0])
+    d = [np.hypot(*(p.X_WP.translation() - p0)) for p in sc.scene.pallets]
+    target = int(np.argmin(d)) if d else None
+    return _replace(sc, target_nearest=True, target=target,
+                    description=sc.description + "; target: the nearest pallet")
 
 
 def from_catalogue(name: str, seed: int, spec: VehicleSpec, X_VL: Pose2, back: float = 1.0,
