@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
+from docking import kkt as _kkt
+from docking.kkt import BandLdlKkt
 from docking.nlp import BORDER, DockingNlp, NlpOutcome, SolverStatus
 
 IpmStatus = SolverStatus  # the interior point's outcomes (shared by the NLP's solvers)
@@ -56,7 +58,18 @@ DELTA_W_0 = 1e-4  # first trial (IPOPT's first_hessian_perturbation)
 KAPPA_W_MINUS = 1.0 / 3.0
 KAPPA_W_PLUS = 8.0
 DELTA_W_MAX = 1e8  # (IPOPT: 1e20) give up beyond this shift
+DELTA_W_MIN = 1e-20  # smallest shift after a last one (IC-2)
 DELTA_C = 1e-9  # constant regularization of the constraint block (IPOPT: only when singular)
+KAPPA_W_PLUS_BAR = 100.0  # delta_w x this when there was no last shift (IC-4)
+DELTA_C_BAR = 1e-8  # a singular KKT matrix: delta_c = delta_c_bar mu^kappa_c (IC-1)
+KAPPA_C = 0.25
+# KKT factorizations (docking/kkt.py): the banded LDL' with its inertia (numba), or LAPACK's
+# banded LU with partial pivoting (no inertia: the curvature test); the default is the
+# faster, measured by bench ocp (compare_factorizations)
+KKT_LDL, KKT_LU = "ldl", "lu"
+# inertia corrections: IPOPT's (Sec. 3.1: the inertia of the factorization) or the
+# inertia-free curvature test of Chiang and Zavala (2016)
+INERTIA_IPOPT, INERTIA_CURVATURE = "inertia", "curvature"
 # line search (not in the paper: this implementation's limits)
 LS_MAX_TRIALS = 14  # step halvings per iteration
 ALPHA_MIN = 1e-9
@@ -160,6 +173,10 @@ class InteriorPointSolver:
         self.jump_viol: float | None = 0.05  # initial scaled violation of a warm start above
         #   which it starts as a restart (None: never)
         self.curv_kappa = CURV_KAPPA
+        self.kkt_method = KKT_LDL if _kkt.ENABLED else KKT_LU
+        self.inertia_rule = INERTIA_IPOPT
+        if self.kkt_method == KKT_LDL:
+            _kkt.warm_up()  # numba's compiled kernels loaded before the first (timed) solve
 
     def _stage_lists(self) -> None:
         """Variables (x then slacks), slacks and rows of every stage, and the border."""
@@ -177,13 +194,23 @@ class InteriorPointSolver:
     def _stage_order(self, pos: np.ndarray, nf: int) -> np.ndarray:
         """KKT unknowns (free variables, then rows) in stage order: stage k's free variables,
         its slacks and its rows, ..., the border variable (T) last. In this order the KKT
-        matrix is banded (half-bandwidth ~ 3 knots' worth) except for T's row and column."""
-        parts = []
+        matrix is banded (half-bandwidth ~ 3 knots' worth) except for T's row and column.
+        A stage with fewer free variables than rows (the fixed start) has its rows after the
+        next stage's variables: the LDL' pivots without pivoting, and a defect row pivots on
+        a knot's states (d defect / dz ~ I); before them its pivot would be -delta_c."""
+        parts, late = [], None
         for vs, ss, rs in zip(self._st_vars, self._st_slacks, self._st_rows, strict=True):
-            for idx in (vs, ss):
-                p = pos[idx]
-                parts.append(p[p >= 0])
-            parts.append(nf + rs)
+            pv, ps = pos[vs], pos[ss]
+            pv, ps = pv[pv >= 0], ps[ps >= 0]
+            parts += [pv] if late is None else [pv, late]
+            parts.append(ps)
+            late = None
+            if len(pv) + len(ps) >= len(rs):
+                parts.append(nf + rs)
+            else:
+                late = nf + rs
+        if late is not None:
+            parts.append(late)
         parts.append(pos[self._border])
         return np.concatenate(parts).astype(int)
 
@@ -205,7 +232,9 @@ class InteriorPointSolver:
                                  nf + np.arange(m)])
         k_cols = np.concatenate([w_c, np.arange(nf), jc[jmask], nf + jr[jmask],
                                  nf + np.arange(m)])
-        kkt = BorderedBandedKkt(k_rows, k_cols, self._stage_order(pos, nf))
+        order = self._stage_order(pos, nf)
+        kkt = (BandLdlKkt(k_rows, k_cols, order) if self.kkt_method == KKT_LDL
+               else BorderedBandedKkt(k_rows, k_cols, order))
         return _Pattern(key, nf, hmask, w_r, w_c, jmask, jr[jmask], jc[jmask], kkt), qmask
 
     # --- problem data ---------------------------------------------------------------------------
@@ -421,11 +450,13 @@ class InteriorPointSolver:
         t0 = time.perf_counter()
         pat, nf, m = prob.pat, prob.pat.nf, self.m
         y = np.zeros(m)
+        delta_c = 0.0 if pat.kkt.inertia is None else DELTA_C  # the LDL' pivots on -delta_c
         vals = np.concatenate([np.zeros(len(pat.w_r)), np.ones(nf), jv[pat.jmask],
-                               jv[pat.jmask], np.zeros(m)])
+                               jv[pat.jmask], np.full(m, -delta_c)])
         if pat.kkt.factor(vals):
             g0 = self._gradient(prob, v)[prob.free]
-            sol = pat.kkt.solve(np.r_[-(g0 - zl + zu), np.zeros(m)])
+            sol = pat.kkt.solve(np.r_[-(g0 - zl + zu), np.zeros(m)],
+                                refine=pat.kkt.inertia is not None)
             if np.all(np.isfinite(sol)) and np.max(np.abs(sol[nf:])) <= MULT_LS_MAX:
                 y = sol[nf:]
         self._times[1] += time.perf_counter() - t0
@@ -485,7 +516,7 @@ class InteriorPointSolver:
                   + np.where(prob.hasu, mu / su, 0.0))
         w_vals = np.concatenate([hv[pat.hmask], prob.qvals])  # the Hessian entries, for the test
         sol = self._factor_with_inertia_correction(pat, w_vals, sig, res["jvm"], grad_b,
-                                                   np.concatenate([-grad_b, -it_.cv]))
+                                                   np.concatenate([-grad_b, -it_.cv]), mu)
         dx = sol[:nf]
         dzl = np.where(prob.hasl, mu / sl - it_.zl - it_.zl / sl * dx, 0.0)
         dzu = np.where(prob.hasu, mu / su - it_.zu + it_.zu / su * dx, 0.0)
@@ -500,20 +531,61 @@ class InteriorPointSolver:
         return {"dx": dx, "dy": sol[nf:], "dzl": dzl, "dzu": dzu, "a_max": a_max, "az": az,
                 "tau": tau, "grad_b": grad_b, "sl": sl, "su": su}
 
-    def _factor_with_inertia_correction(self, pat: _Pattern, w_vals, sig, jvm, grad_b,
-                                        rhs) -> np.ndarray:
-        """Factor [W + Sigma + delta_w I, J'; J, -delta_c I] and solve for ``rhs``, raising
-        delta_w (first delta_w_0 or kappa_w^- x the last, then x kappa_w^+) until the
-        curvature along the tangential step d_t (J d_t = 0, the solution for (-grad, 0)) is
-        positive: the normal component may see negative curvature without harm (Chiang and
-        Zavala 2016)."""
+    def _factor_with_inertia_correction(self, pat: _Pattern, w_vals, sig, jvm, grad_b, rhs,
+                                        mu: float) -> np.ndarray:
+        """The solution of [W + Sigma + delta_w I, J'; J, -delta_c I] sol = rhs with delta_w
+        (and delta_c) from IPOPT's inertia correction when the factorization gives the
+        inertia and ``inertia_rule`` is INERTIA_IPOPT, else from the curvature test."""
+        if self.inertia_rule == INERTIA_IPOPT and pat.kkt.inertia is not None:
+            return self._factor_ipopt(pat, w_vals, sig, jvm, rhs, mu)
+        return self._factor_curvature(pat, w_vals, sig, jvm, grad_b, rhs)
+
+    def _kkt_values(self, w_vals, sig, jvm, shift: float, delta_c: float) -> np.ndarray:
+        return np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(self.m, -delta_c)])
+
+    def _next_shift(self, shift: float) -> float:
+        """delta_w of the next trial (IC-2 .. IC-4): the first from the last shift (delta_w_0
+        without one), then x kappa_w^+ (x kappa_w^+bar without a last shift)."""
+        if shift == 0.0:
+            return (DELTA_W_0 if self._last_shift == 0.0
+                    else max(DELTA_W_MIN, KAPPA_W_MINUS * self._last_shift))
+        return shift * (KAPPA_W_PLUS_BAR if self._last_shift == 0.0 else KAPPA_W_PLUS)
+
+    def _factor_ipopt(self, pat: _Pattern, w_vals, sig, jvm, rhs, mu: float) -> np.ndarray:
+        """Waechter and Biegler (2006) Sec. 3.1: the first trial with delta_w = 0; until the
+        inertia is (nf, m, 0), raise delta_w; a singular matrix (a zero pivot, or a solve
+        that iterative refinement cannot make accurate) also sets delta_c =
+        delta_c_bar mu^kappa_c."""
         nf, m, kkt = pat.nf, self.m, pat.kkt
+        shift, delta_c = 0.0, DELTA_C
+        while True:
+            ok = kkt.factor(self._kkt_values(w_vals, sig, jvm, shift, delta_c))
+            if ok and kkt.inertia.pos == nf and kkt.inertia.neg == m:
+                sol = kkt.solve(rhs, refine=True)
+                if np.all(np.isfinite(sol)):
+                    break
+                ok = False
+            if not ok:
+                delta_c = max(delta_c, DELTA_C_BAR * mu ** KAPPA_C)
+            shift = self._next_shift(shift)
+            if shift > DELTA_W_MAX:
+                raise _Stop(SolverStatus.SINGULAR, "the KKT matrix could not be corrected")
+        if shift > 0.0:
+            self._last_shift = shift
+        return sol
+
+    def _factor_curvature(self, pat: _Pattern, w_vals, sig, jvm, grad_b, rhs) -> np.ndarray:
+        """Factor and solve for ``rhs``, raising delta_w (first delta_w_0 or kappa_w^- x the
+        last, then x kappa_w^+) until the curvature along the tangential step d_t (J d_t = 0,
+        the solution for (-grad, 0)) is positive: the normal component may see negative
+        curvature without harm (Chiang and Zavala 2016)."""
+        nf, m, kkt = pat.nf, self.m, pat.kkt
+        refine = kkt.inertia is not None  # the LDL' (static pivots) is refined
         shift = 0.0
         while True:
-            vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(m, -DELTA_C)])
-            if not kkt.factor(vals):
+            if not kkt.factor(self._kkt_values(w_vals, sig, jvm, shift, DELTA_C)):
                 raise _Stop(SolverStatus.SINGULAR, "singular KKT matrix")
-            sol = kkt.solve(rhs)
+            sol = kkt.solve(rhs, refine=refine)
             if not np.all(np.isfinite(sol)):
                 raise _Stop(SolverStatus.NUMERICAL, "non-finite step")
             dt = kkt.solve(np.concatenate([-grad_b, np.zeros(m)]))[:nf]
@@ -653,6 +725,7 @@ class BorderedBandedKkt:
         self.col_idx, self.row_idx = r[self.in_col], c[self.in_row]
         self.order = order
         self.inv = inv
+        self.inertia = None  # partial pivoting: no inertia
 
     def factor(self, vals: np.ndarray) -> bool:
         b = self.size - 1
@@ -672,8 +745,8 @@ class BorderedBandedKkt:
         x, info = dgbtrs(self.lub, self.kl, self.ku, rhs, self.piv)
         return x
 
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """Solution in the caller's (unordered) indexing."""
+    def solve(self, rhs: np.ndarray, refine: bool = False) -> np.ndarray:
+        """Solution in the caller's (unordered) indexing (partial pivoting: no refinement)."""
         rp = rhs[self.order]
         x1 = self._band_solve(rp[:-1])
         xb = (rp[-1] - float(self.brow @ x1)) / self.schur
