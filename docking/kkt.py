@@ -125,14 +125,29 @@ def _band_solve(ab, d, last, b):
 
 
 @_jit
-def _residual(rows, cols, vals, x, b, r):
-    """r = b - K x over the COO entries (both triangles, duplicates summed); returns
-    (|r|_inf, |K|_inf-row-sum bound x |x|_inf)."""
+def _residual(ab, kl, bcol, corner, x, b, r):
+    """r = b - K x for K of the band ab (unfactored copy), border column bcol and corner, all
+    in the elimination order; returns (|r|_inf, max row sum of |K| x |x|_inf)."""
+    nb = ab.shape[0]
     r[:] = b
-    kabs = np.zeros(b.shape[0])
-    for e in range(rows.shape[0]):
-        r[rows[e]] -= vals[e] * x[cols[e]]
-        kabs[rows[e]] += abs(vals[e])
+    kabs = np.zeros(nb + 1)
+    xb = x[nb]
+    for j in range(nb):
+        xj = x[j]
+        s = ab[j, 0] * xj + bcol[j] * xb
+        kabs[j] += abs(ab[j, 0]) + abs(bcol[j])
+        for i in range(1, min(kl, nb - 1 - j) + 1):
+            a = ab[j, i]
+            if a != 0.0:
+                r[j + i] -= a * xj
+                s += a * x[j + i]
+                kabs[j + i] += abs(a)
+                kabs[j] += abs(a)
+        r[j] -= s
+        r[nb] -= bcol[j] * xj
+        kabs[nb] += abs(bcol[j])
+    r[nb] -= corner * xb
+    kabs[nb] += abs(corner)
     return np.max(np.abs(r)), np.max(kabs) * np.max(np.abs(x))
 
 
@@ -167,21 +182,22 @@ class BandLdlKkt:
         slot[col] = -2 - c[col]
         slot[lower & (r == nb) & (c == nb)] = -1
         self.size, self.order, self.inv, self._slot = n, np.asarray(order, np.int64), inv, slot
-        self._rows, self._cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
         self.ab = np.zeros((nb, self.kl + 1))
+        self._ab0 = np.zeros_like(self.ab)
+        self._corner = 0.0
         self.bcol, self.x2 = np.zeros(nb), np.zeros(nb)
         self.d, self.last = np.zeros(nb), np.zeros(nb, np.int64)
         self._colmax = np.zeros(nb)
         self._lj = np.zeros(self.kl + 1)
         self.schur = 0.0
         self.inertia = Inertia(0, 0, n)
-        self._vals: np.ndarray | None = None
 
     def factor(self, vals: np.ndarray) -> bool:
         """Factor K(vals); False when a pivot is (numerically) zero (``inertia.zero`` = 1)."""
         vals = np.ascontiguousarray(vals, dtype=float)
-        self._vals = vals
         corner = _assemble_band(self._slot, self._ends, vals, self.ab, self.bcol, self._colmax)
+        self._ab0[:] = self.ab  # for the residuals of iterative refinement
+        self._corner = corner
         bad = _band_ldl(self.ab, self.kl, self.d, self.last, self._colmax, PIVOT_REL,
                         self._lj)
         self.inertia = Inertia(0, 0, 1)
@@ -209,21 +225,23 @@ class BandLdlKkt:
     def solve(self, rhs: np.ndarray, refine: bool = False) -> np.ndarray:
         """Solution in the caller's (unordered) indexing; with ``refine`` iterative refinement
         until the residual test holds (non-finite values when it does not)."""
-        xp = self._solve_permuted(rhs[self.order])
+        bp = np.ascontiguousarray(rhs[self.order], dtype=float)
+        xp = self._solve_permuted(bp)
+        if refine:
+            xp = self._refine(bp, xp)
         out = np.empty(self.size)
         out[self.order] = xp
-        return self._refine(rhs, out) if refine else out
+        return out
 
-    def _refine(self, rhs: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Iterative refinement of x (caller's order) against K(vals)."""
+    def _refine(self, bp: np.ndarray, xp: np.ndarray) -> np.ndarray:
+        """Iterative refinement of xp against K(vals) (both in the elimination order)."""
         r = np.empty(self.size)
-        b = np.ascontiguousarray(rhs, dtype=float)
-        bnorm = float(np.max(np.abs(b), initial=0.0))
+        bnorm = float(np.max(np.abs(bp), initial=0.0))
         for _ in range(REFINE_STEPS + 1):
-            res, scale = _residual(self._rows, self._cols, self._vals, x, b, r)
+            res, scale = _residual(self._ab0, self.kl, self.bcol, self._corner, xp, bp, r)
             if res <= REFINE_TOL * (bnorm + scale):
-                return x
-            x = x + self.solve(r)
+                return xp
+            xp = xp + self._solve_permuted(r)
         return np.full(self.size, np.nan)
 
 
