@@ -27,10 +27,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from docking import kkt as _kkt
-from docking.kkt import BandLdlKkt
+from docking.kkt import BandLdlKkt, BorderedBandedKkt
 from docking.nlp import BORDER, DockingNlp, NlpOutcome, SolverStatus
 
 IpmStatus = SolverStatus  # the interior point's outcomes (shared by the NLP's solvers)
@@ -175,6 +174,8 @@ class InteriorPointSolver:
         self.curv_kappa = CURV_KAPPA
         self.kkt_method = KKT_LDL if _kkt.ENABLED else KKT_LU
         self.inertia_rule = INERTIA_IPOPT
+        self.kkt_log: list | None = None  # a list: every factored KKT matrix appended (the
+        #   factorization object and its values), for the factorization benchmark
         if self.kkt_method == KKT_LDL:
             _kkt.warm_up()  # numba's compiled kernels loaded before the first (timed) solve
 
@@ -541,7 +542,10 @@ class InteriorPointSolver:
         return self._factor_curvature(pat, w_vals, sig, jvm, grad_b, rhs)
 
     def _kkt_values(self, w_vals, sig, jvm, shift: float, delta_c: float) -> np.ndarray:
-        return np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(self.m, -delta_c)])
+        vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(self.m, -delta_c)])
+        if self.kkt_log is not None:
+            self.kkt_log.append((self._pattern[0].kkt, vals))
+        return vals
 
     def _next_shift(self, shift: float) -> float:
         """delta_w of the next trial (IC-2 .. IC-4): the first from the last shift (delta_w_0
@@ -697,63 +701,6 @@ class InteriorPointSolver:
         it_.zu = np.where(prob.hasu, np.clip(zu, mu / (KAPPA_SIGMA * su), KAPPA_SIGMA * mu / su),
                           0.0)
         it_.cv, it_.jv, it_.ev = self._eval(vt, True)
-
-
-class BorderedBandedKkt:
-    """LU of a sparse matrix that is banded in a given order except for its last row and
-    column (the border): LAPACK's banded LU (gbtrf/gbtrs, partial pivoting) of the band and a
-    Schur complement for the border. Built once per sparsity pattern (entries given as COO
-    rows/cols; duplicates are summed); :meth:`factor` takes the values."""
-
-    def __init__(self, rows: np.ndarray, cols: np.ndarray, order: np.ndarray):
-        size = len(order)
-        inv = np.empty(size, dtype=int)
-        inv[order] = np.arange(size)
-        r, c = inv[rows], inv[cols]
-        b = size - 1
-        self.size = size
-        self.in_band = (r < b) & (c < b)
-        self.in_col = (r < b) & (c == b)  # border column
-        self.in_row = (r == b) & (c < b)  # border row
-        self.in_corner = (r == b) & (c == b)
-        rb, cb = r[self.in_band], c[self.in_band]
-        self.kl = int(np.max(rb - cb)) if rb.size else 0
-        self.ku = int(np.max(cb - rb)) if rb.size else 0
-        nrow = 2 * self.kl + self.ku + 1  # gbtrf storage with room for the fill of pivoting
-        self.shape = (nrow, b)
-        self.band_flat = (self.kl + self.ku + rb - cb) * b + cb
-        self.col_idx, self.row_idx = r[self.in_col], c[self.in_row]
-        self.order = order
-        self.inv = inv
-        self.inertia = None  # partial pivoting: no inertia
-
-    def factor(self, vals: np.ndarray) -> bool:
-        b = self.size - 1
-        ab = np.bincount(self.band_flat, weights=vals[self.in_band],
-                         minlength=self.shape[0] * b).reshape(self.shape)
-        self.lub, self.piv, info = dgbtrf(ab, self.kl, self.ku)
-        if info != 0:
-            return False
-        self.bcol = np.bincount(self.col_idx, weights=vals[self.in_col], minlength=b)
-        self.brow = np.bincount(self.row_idx, weights=vals[self.in_row], minlength=b)
-        corner = float(np.sum(vals[self.in_corner]))
-        self.x2 = self._band_solve(self.bcol)
-        self.schur = corner - float(self.brow @ self.x2)
-        return self.schur != 0.0 and bool(np.isfinite(self.schur))
-
-    def _band_solve(self, rhs: np.ndarray) -> np.ndarray:
-        x, info = dgbtrs(self.lub, self.kl, self.ku, rhs, self.piv)
-        return x
-
-    def solve(self, rhs: np.ndarray, refine: bool = False) -> np.ndarray:
-        """Solution in the caller's (unordered) indexing (partial pivoting: no refinement)."""
-        rp = rhs[self.order]
-        x1 = self._band_solve(rp[:-1])
-        xb = (rp[-1] - float(self.brow @ x1)) / self.schur
-        out_p = np.concatenate([x1 - self.x2 * xb, [xb]])
-        out = np.empty_like(out_p)
-        out[self.order] = out_p
-        return out
 
 
 __all__ = ["BorderedBandedKkt", "InteriorPointSolver", "IpmOutcome", "IpmStatus"]

@@ -26,13 +26,18 @@ Compiled once per machine (numba ``cache=True``); without numba, or with ``RLPF_
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 PIVOT_REL = 1e-13  # |d_k| <= this x max |K[:, k]|: a (numerically) zero pivot
 REFINE_TOL = 1e-10  # |K x - b| <= this x (|b| + |K| |x|) (inf-norms; IPOPT: residual_ratio_max)
-REFINE_STEPS = 3  # iterative-refinement steps before a solve is declared a failure
+#   after the refinement steps, else the solve fails
+REFINE_TARGET = 1e-14  # refinement stops once the residual ratio is below this (static pivots
+#   lose digits to growth that partial pivoting would not: refined to near the LU's accuracy)
+REFINE_STEPS = 3  # iterative-refinement steps at most
 ENABLED = os.environ.get("RLPF_NO_JIT", "") not in ("1", "true", "yes")
 
 try:  # pragma: no cover - import guard
@@ -170,6 +175,7 @@ class BandLdlKkt:
         n = len(order)
         inv = np.empty(n, dtype=np.int64)
         inv[order] = np.arange(n)
+        self.rows, self.cols = rows, cols  # the pattern (for the peer on the same matrices)
         r, c = inv[rows], inv[cols]
         nb = n - 1
         lower = r >= c
@@ -237,12 +243,109 @@ class BandLdlKkt:
         """Iterative refinement of xp against K(vals) (both in the elimination order)."""
         r = np.empty(self.size)
         bnorm = float(np.max(np.abs(bp), initial=0.0))
-        for _ in range(REFINE_STEPS + 1):
+        for step in range(REFINE_STEPS + 1):
             res, scale = _residual(self._ab0, self.kl, self.bcol, self._corner, xp, bp, r)
-            if res <= REFINE_TOL * (bnorm + scale):
+            if res <= REFINE_TARGET * (bnorm + scale):
                 return xp
+            if step == REFINE_STEPS:
+                break
             xp = xp + self._solve_permuted(r)
-        return np.full(self.size, np.nan)
+        return xp if res <= REFINE_TOL * (bnorm + scale) else np.full(self.size, np.nan)
+
+
+class BorderedBandedKkt:
+    """LU of a sparse matrix that is banded in a given order except for its last row and
+    column (the border): LAPACK's banded LU (gbtrf/gbtrs, partial pivoting) of the band and a
+    Schur complement for the border. Built once per sparsity pattern (entries given as COO
+    rows/cols; duplicates are summed); :meth:`factor` takes the values."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, order: np.ndarray):
+        self.rows, self.cols = rows, cols
+        size = len(order)
+        inv = np.empty(size, dtype=int)
+        inv[order] = np.arange(size)
+        r, c = inv[rows], inv[cols]
+        b = size - 1
+        self.size = size
+        self.in_band = (r < b) & (c < b)
+        self.in_col = (r < b) & (c == b)  # border column
+        self.in_row = (r == b) & (c < b)  # border row
+        self.in_corner = (r == b) & (c == b)
+        rb, cb = r[self.in_band], c[self.in_band]
+        self.kl = int(np.max(rb - cb)) if rb.size else 0
+        self.ku = int(np.max(cb - rb)) if rb.size else 0
+        nrow = 2 * self.kl + self.ku + 1  # gbtrf storage with room for the fill of pivoting
+        self.shape = (nrow, b)
+        self.band_flat = (self.kl + self.ku + rb - cb) * b + cb
+        self.col_idx, self.row_idx = r[self.in_col], c[self.in_row]
+        self.order = order
+        self.inv = inv
+        self.inertia = None  # partial pivoting: no inertia
+
+    def factor(self, vals: np.ndarray) -> bool:
+        b = self.size - 1
+        ab = np.bincount(self.band_flat, weights=vals[self.in_band],
+                         minlength=self.shape[0] * b).reshape(self.shape)
+        self.lub, self.piv, info = dgbtrf(ab, self.kl, self.ku)
+        if info != 0:
+            return False
+        self.bcol = np.bincount(self.col_idx, weights=vals[self.in_col], minlength=b)
+        self.brow = np.bincount(self.row_idx, weights=vals[self.in_row], minlength=b)
+        corner = float(np.sum(vals[self.in_corner]))
+        self.x2 = self._band_solve(self.bcol)
+        self.schur = corner - float(self.brow @ self.x2)
+        return self.schur != 0.0 and bool(np.isfinite(self.schur))
+
+    def _band_solve(self, rhs: np.ndarray) -> np.ndarray:
+        x, info = dgbtrs(self.lub, self.kl, self.ku, rhs, self.piv)
+        return x
+
+    def solve(self, rhs: np.ndarray, refine: bool = False) -> np.ndarray:
+        """Solution in the caller's (unordered) indexing (partial pivoting: no refinement)."""
+        rp = rhs[self.order]
+        x1 = self._band_solve(rp[:-1])
+        xb = (rp[-1] - float(self.brow @ x1)) / self.schur
+        out_p = np.concatenate([x1 - self.x2 * xb, [xb]])
+        out = np.empty_like(out_p)
+        out[self.order] = out_p
+        return out
+
+
+def compare_factorizations(matrices: list[tuple[object, np.ndarray]], repeats: int = 3,
+                           seed: int = 0) -> dict:
+    """The LDL' and its library peer, LAPACK's banded LU (partial pivoting), on the same KKT
+    matrices ((factorization object, values) as logged by the interior point): medians of
+    the factor + solve time of each (s, the best of ``repeats``), their ratio, the largest
+    relative difference of the solutions for a random right-hand side, and how many the
+    LDL' refused (a zero pivot) where the LU did not."""
+    rng = np.random.default_rng(seed)
+    peers: dict[int, tuple[BandLdlKkt, BorderedBandedKkt]] = {}
+    t_ldl, t_lu, diff, refused = [], [], [], 0
+    for kkt, vals in matrices:
+        if id(kkt) not in peers:
+            peers[id(kkt)] = (BandLdlKkt(kkt.rows, kkt.cols, kkt.order),
+                              BorderedBandedKkt(kkt.rows, kkt.cols, kkt.order))
+        ldl, lu = peers[id(kkt)]
+        b = rng.normal(size=ldl.size)
+        sols = []
+        for f, times, refine in ((ldl, t_ldl, True), (lu, t_lu, False)):
+            best = np.inf
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                ok = f.factor(vals)
+                x = f.solve(b, refine=refine) if ok else None
+                best = min(best, time.perf_counter() - t0)
+            times.append(best)
+            sols.append(x)
+        if sols[1] is not None and sols[0] is None:
+            refused += 1
+        elif sols[0] is not None and sols[1] is not None:
+            diff.append(float(np.max(np.abs(sols[0] - sols[1]))
+                              / max(float(np.max(np.abs(sols[1]))), 1e-300)))
+    med_ldl, med_lu = float(np.median(t_ldl)), float(np.median(t_lu))
+    return {"matrices": len(matrices), "ldl_s": med_ldl, "lu_s": med_lu,
+            "ratio": med_ldl / med_lu, "max_rel_diff": max(diff, default=float("nan")),
+            "ldl_refused": refused}
 
 
 def warm_up() -> None:
@@ -254,4 +357,5 @@ def warm_up() -> None:
         kkt.solve(np.ones(3), refine=True)
 
 
-__all__ = ["ENABLED", "BandLdlKkt", "Inertia", "warm_up"]
+__all__ = ["ENABLED", "BandLdlKkt", "BorderedBandedKkt", "Inertia", "compare_factorizations",
+           "warm_up"]

@@ -7,6 +7,7 @@ import pytest
 import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
+from docking import ipm
 from docking.collocation import NKV, NZ, HermiteSimpson
 from docking.dynamics import VehicleParams
 from docking.ipm import BorderedBandedKkt, InteriorPointSolver
@@ -124,6 +125,24 @@ def test_interior_point_reaches_snopt_optimum(spec, knots):
     assert plan.T == pytest.approx(ref.T, rel=5e-3)
     chk = simulate_plan(plan, ocp.params)
     assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
+
+
+def test_both_kkt_factorizations_reach_the_same_optimum(spec):
+    """The banded LDL' with IPOPT's inertia correction (the default) and LAPACK's banded LU
+    with the curvature test (without numba) reach the same optimum on a fixed problem, and the
+    LDL' path needs no more iterations."""
+    ocp = DockingOcp(spec, OcpSettings(knots=20, cold_method="ipm", cold_alternate=False))
+    ocp.nlp_fallback = False
+    solver = ocp.interface_solver("ipm")
+    assert (solver.kkt_method, solver.inertia_rule) == (ipm.KKT_LDL, ipm.INERTIA_IPOPT)
+    plan = ocp.solve(START, PALLET, warm_start=False)
+    solver.kkt_method, solver.inertia_rule = ipm.KKT_LU, ipm.INERTIA_CURVATURE
+    solver._pattern = None  # the KKT pattern is built again, with the LU
+    plan_lu = ocp.solve(START, PALLET, warm_start=False)
+    assert isinstance(solver._pattern[0].kkt, BorderedBandedKkt)
+    assert plan.success and plan_lu.success
+    assert plan.cost["J"] == pytest.approx(plan_lu.cost["J"], rel=1e-5)
+    assert plan.iterations <= plan_lu.iterations
 
 
 def test_interior_point_warm_chain_stays_fast_and_valid(spec):

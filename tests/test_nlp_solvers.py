@@ -146,11 +146,13 @@ def test_figure13_is_unchanged(spec, method):
 
 
 def test_a_failed_cold_plan_is_tried_with_the_other_solver(spec):
-    """From rest to a pallet 1.9 m ahead and 0.9 m aside the interior point does not converge
-    from any kinematic guess; with ``alternate`` IPOPT (exact Hessian) gets the same guesses
-    and plans; without it (a budgeted call) the failure stands."""
+    """From rest to a pallet 1.3 m ahead and 0.6 m aside the interior point does not converge
+    from any kinematic guess (its status: unreachable); with ``alternate`` IPOPT (exact
+    Hessian) gets the same guesses and plans; without it (a budgeted call) the failure
+    stands. (Pose2(4.8, 0.9, 0.2), used before, is solved by the interior point since its
+    LDL' with IPOPT's inertia correction.)"""
     ocp = DockingOcp(spec, OcpSettings(knots=40))
-    pal = Pose2(4.8, 0.9, 0.2)
+    pal = Pose2(4.2, 0.6, 0.0)
     alone = ocp.solve([0, 0, 0, 0], pal, warm_start=False,
                       options=SolveOptions(method="ipm", fallback=False))
     assert not alone.success and alone.solver == "ipm"

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from docking.kkt import compare_factorizations
 from docking.ocp import (
     MEASURED_COLD_METHOD,
     MEASURED_WARM_METHOD,
@@ -185,6 +186,7 @@ def main(quick: bool = False, seed: int = 0, out: str | None = None) -> int:
     fig_plans = _figure13(spec, ocp, report, out)
     _correctness(spec, ocp, fig_plans, report, quick, seed)
     _speed(spec, report, quick, seed)
+    _factorization_peer(spec, report, quick, seed)
     if out:
         Path(out).write_text(json.dumps(report, indent=2, default=str))
         print(f"wrote {out}")
@@ -334,3 +336,28 @@ def _fallback_rows(speed: dict) -> list[list]:
             for outcome, c in sorted(counts.items()):
                 rows.append([n, kind, outcome, c])
     return rows or [["-", "-", "none", 0]]
+
+
+def _factorization_peer(spec, report: dict, quick: bool, seed: int) -> None:
+    """The interior point's KKT factorization (docking/kkt.py: banded LDL' with inertia,
+    numba) beside its library peer, LAPACK's banded LU, on the KKT matrices of cold solves
+    (2 problems per N; 4 without ``--quick``)."""
+    rows = []
+    for n in (20, 40, 80):
+        ocp = DockingOcp(spec, OcpSettings(knots=n, cold_method="ipm", cold_alternate=False))
+        solver = ocp.interface_solver("ipm")
+        solver.kkt_log = []
+        rng = np.random.default_rng([seed, n])
+        for _ in range(2 if quick else 4):
+            st, pal = _random_problem(rng, spec.forks.tip_x)
+            ocp.solve(st, pal, warm_start=False, options=SolveOptions(fallback=False,
+                                                                      alternate=False))
+        cmp = compare_factorizations(solver.kkt_log, seed=seed)
+        solver.kkt_log = None
+        rows.append([n, cmp["matrices"], cmp["ldl_s"] * 1e3, cmp["lu_s"] * 1e3, cmp["ratio"],
+                     cmp["max_rel_diff"], cmp["ldl_refused"]])
+    _table("KKT factorization + solve on the same matrices (cold solves' KKT systems): banded "
+           "LDL' (numba) vs LAPACK banded LU (dgbtrf/dgbtrs), best of 3, medians",
+           ["N", "matrices", "LDL' [ms]", "LU [ms]", "ratio LDL'/LU", "max rel diff",
+            "LDL' refused"], rows)
+    report["factorization_peer"] = rows
