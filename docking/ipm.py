@@ -51,7 +51,13 @@ ETA_PHI = 1e-4  # Armijo condition on phi (eq. 20)
 THETA_MAX_FACT = 1e4  # theta_max = 1e4 max(1, theta_0)
 THETA_MIN_FACT = 1e-4  # theta_min = 1e-4 max(1, theta_0)
 KAPPA_1 = 1e-2  # initial push into the bounds (bound_push and bound_frac, Section 3.6)
-MU_INIT = 0.1  # initial barrier parameter of a cold start
+MU_INIT = 0.1  # IPOPT's default initial barrier parameter
+# initial barrier parameter of a cold start here (as the peer's cold mu_init, docking/
+# casadi_ipopt.py COLD_OPTIONS). Measured with the LDL' and IPOPT's inertia correction, 30
+# held-out random problems per N (bench ocp's generator, seeds 1000 + N), cold iterations median
+# N = 20 / 40 / 80: 24 / 27 / 29 (0.1) -> 16 / 15 / 17, CPU ms 45 / 67 / 127 -> 28 / 40 / 71,
+# same successes (30/30 each), equal optima with IPOPT 25 / 25 / 28 -> 27 / 28 / 30 of 30
+MU_INIT_COLD = 1e-3
 # inertia correction (Section 3.1): delta_w from max(delta_w_min, kappa_w^- last) on, x kappa_w^+
 DELTA_W_0 = 1e-4  # first trial (IPOPT's first_hessian_perturbation)
 KAPPA_W_MINUS = 1.0 / 3.0
@@ -164,6 +170,7 @@ class InteriorPointSolver:
         self.warm: _Warm | None = None
         self.last_outcome: NlpOutcome | None = None
         self._pattern: tuple[_Pattern, np.ndarray] | None = None  # and the mask of Q's entries
+        self.cold_mu = MU_INIT_COLD  # initial barrier parameter of a cold start
         self.warm_mu = 1e-7  # initial barrier parameter of a warm start
         self.warm_push = 1e-5  # relative push of a warm start into the bounds
         self.semi_warm_mu = 1e-6  # initial barrier parameter of a warm start without multipliers
@@ -411,7 +418,7 @@ class InteriorPointSolver:
         vf = self._push_inside(prob, v[prob.free], push)
         v[prob.free] = vf
         mu = (self.warm.mu if resuming and not restart else self.warm_mu if use_warm
-              else self.restart_mu if restart else self.semi_warm_mu if semi else MU_INIT)
+              else self.restart_mu if restart else self.semi_warm_mu if semi else self.cold_mu)
         hasl, hasu = prob.hasl, prob.hasu
         y = None
         if use_warm:
