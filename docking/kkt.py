@@ -53,32 +53,34 @@ def _jit(f):
 
 
 @_jit
-def _assemble_band(slot, ends, vals, ab, bcol, colmax):
+def _assemble_band(use, slot, ends, vals, ab, bcol, colmax, kabs):
     """Lower band ab (nb, kl+1) (ab[j, i] = K[j+i, j]), the border column and the corner
-    (returned) from the COO values (duplicates summed); slot[e]: flat band index, -2 - r for
-    the border column's row r, -1 for the corner, below -1 - nb for entries not used (the
-    upper triangle). colmax[j]: the largest |COO value| in row or column j of the band."""
+    (returned) from the COO values ``vals[use]`` (the lower triangle; duplicates summed);
+    slot[t]: flat band index, -2 - r for the border column's row r, -1 for the corner;
+    ends[t]: the entry's column and row. colmax[j]: the largest |value| in row or column j of
+    the band; kabs: the row sums of |values| (an upper bound of those of |K|)."""
     ab[:] = 0.0
     bcol[:] = 0.0
     colmax[:] = 0.0
-    nb = bcol.shape[0]
+    kabs[:] = 0.0
     flat = ab.ravel()
     corner = 0.0
-    for e in range(slot.shape[0]):
-        s = slot[e]
+    for t in range(use.shape[0]):
+        v = vals[use[t]]
+        a = abs(v)
+        s = slot[t]
+        j, i = ends[t, 0], ends[t, 1]
+        kabs[i] += a
+        if i != j:
+            kabs[j] += a
         if s >= 0:
-            flat[s] += vals[e]
-            a = abs(vals[e])
-            j = ends[e, 0]
-            if a > colmax[j]:
-                colmax[j] = a
-            i = ends[e, 1]
-            if a > colmax[i]:
-                colmax[i] = a
+            flat[s] += v
+            colmax[j] = max(colmax[j], a)
+            colmax[i] = max(colmax[i], a)
         elif s == -1:
-            corner += vals[e]
-        elif s >= -1 - nb:
-            bcol[-2 - s] += vals[e]
+            corner += v
+        else:
+            bcol[-2 - s] += v
     return corner
 
 
@@ -130,30 +132,95 @@ def _band_solve(ab, d, last, b):
 
 
 @_jit
-def _residual(ab, kl, bcol, corner, x, b, r):
-    """r = b - K x for K of the band ab (unfactored copy), border column bcol and corner, all
-    in the elimination order; returns (|r|_inf, max row sum of |K| x |x|_inf)."""
+def _factor(use, slot, ends, vals, ab, ab0, bcol, x2, d, last, colmax, lj, kabs, pivot_rel):
+    """Assemble and factor: the band's L D L', x2 = A11^-1 bcol and the border's pivot (the
+    Schur complement corner - bcol' x2). Returns (ok, corner, schur, number of positive
+    pivots); not ok: a pivot not finite or below pivot_rel x its column's largest entry."""
+    kl = ab.shape[1] - 1
+    corner = _assemble_band(use, slot, ends, vals, ab, bcol, colmax, kabs)
+    ab0[:] = ab
+    if _band_ldl(ab, kl, d, last, colmax, pivot_rel, lj) >= 0:
+        return False, corner, 0.0, 0
+    x2[:] = bcol
+    _band_solve(ab, d, last, x2)
+    schur = corner
+    scale = abs(corner)
+    for j in range(bcol.shape[0]):
+        schur -= bcol[j] * x2[j]
+        scale = max(scale, abs(bcol[j]))
+    if not (abs(schur) > pivot_rel * scale) or not np.isfinite(schur):
+        return False, corner, schur, 0
+    npos = 1 if schur > 0.0 else 0
+    for j in range(d.shape[0]):
+        if d[j] > 0.0:
+            npos += 1
+    return True, corner, schur, npos
+
+
+@_jit
+def _solve_bordered(ab, d, last, bcol, x2, schur, x):
+    """x of K x = b (x holds b on entry), K factored by :func:`_factor`, elimination order."""
     nb = ab.shape[0]
+    x1 = x[:nb]
+    _band_solve(ab, d, last, x1)
+    xb = x[nb]
+    for j in range(nb):
+        xb -= bcol[j] * x1[j]
+    xb /= schur
+    for j in range(nb):
+        x1[j] -= x2[j] * xb
+    x[nb] = xb
+
+
+@_jit
+def _residual(ab0, bcol, corner, x, b, r):
+    """r = b - K x (elimination order, the unfactored band ab0); returns |r|_inf."""
+    nb = ab0.shape[0]
+    kl = ab0.shape[1] - 1
     r[:] = b
-    kabs = np.zeros(nb + 1)
     xb = x[nb]
     for j in range(nb):
         xj = x[j]
-        s = ab[j, 0] * xj + bcol[j] * xb
-        kabs[j] += abs(ab[j, 0]) + abs(bcol[j])
+        s = ab0[j, 0] * xj + bcol[j] * xb
         for i in range(1, min(kl, nb - 1 - j) + 1):
-            a = ab[j, i]
+            a = ab0[j, i]
             if a != 0.0:
                 r[j + i] -= a * xj
                 s += a * x[j + i]
-                kabs[j + i] += abs(a)
-                kabs[j] += abs(a)
         r[j] -= s
         r[nb] -= bcol[j] * xj
-        kabs[nb] += abs(bcol[j])
     r[nb] -= corner * xb
-    kabs[nb] += abs(corner)
-    return np.max(np.abs(r)), np.max(kabs) * np.max(np.abs(x))
+    return np.max(np.abs(r))
+
+
+@_jit
+def _solve(ab, ab0, d, last, bcol, x2, schur, corner, kabs, order, rhs, out, steps, target,
+           tol):
+    """out (caller's order) of K out = rhs; with steps > 0 iterative refinement until the
+    residual ratio |r| / (|b| + |K| |x|) is below target (at most ``steps``), out = nan when
+    it ends above tol. Returns the last residual ratio (0 without refinement)."""
+    n = order.shape[0]
+    b = np.empty(n)
+    for k in range(n):
+        b[k] = rhs[order[k]]
+    x = b.copy()
+    _solve_bordered(ab, d, last, bcol, x2, schur, x)
+    ratio = 0.0
+    if steps > 0:
+        r = np.empty(n)
+        bnorm = np.max(np.abs(b))
+        kmax = np.max(kabs)
+        for step in range(steps + 1):
+            ratio = _residual(ab0, bcol, corner, x, b, r) / (bnorm + kmax * np.max(np.abs(x)))
+            if ratio <= target or step == steps:
+                break
+            _solve_bordered(ab, d, last, bcol, x2, schur, r)
+            x += r
+        if not ratio <= tol:
+            x[:] = np.nan
+    for k in range(n):
+        out[order[k]] = x[k]
+    return ratio
 
 
 @dataclass
@@ -183,11 +250,13 @@ class BandLdlKkt:
         self.kl = int(np.max(r[band] - c[band])) if np.any(band) else 0
         slot = np.full(len(rows), -3 - nb, dtype=np.int64)  # not used: the upper triangle
         slot[band] = c[band] * (self.kl + 1) + (r[band] - c[band])
-        self._ends = np.stack([c, r], axis=1).astype(np.int64)
         col = lower & (r == nb) & (c < nb)  # border row = border column (symmetric)
         slot[col] = -2 - c[col]
         slot[lower & (r == nb) & (c == nb)] = -1
-        self.size, self.order, self.inv, self._slot = n, np.asarray(order, np.int64), inv, slot
+        self._use = np.flatnonzero(slot > -3 - nb).astype(np.int64)  # the lower triangle
+        self._slot = slot[self._use]
+        self._ends = np.stack([c, r], axis=1)[self._use].astype(np.int64)
+        self.size, self.order, self.inv = n, np.asarray(order, np.int64), inv
         self.ab = np.zeros((nb, self.kl + 1))
         self._ab0 = np.zeros_like(self.ab)
         self._corner = 0.0
@@ -195,62 +264,27 @@ class BandLdlKkt:
         self.d, self.last = np.zeros(nb), np.zeros(nb, np.int64)
         self._colmax = np.zeros(nb)
         self._lj = np.zeros(self.kl + 1)
+        self._kabs = np.zeros(n)
         self.schur = 0.0
         self.inertia = Inertia(0, 0, n)
 
     def factor(self, vals: np.ndarray) -> bool:
         """Factor K(vals); False when a pivot is (numerically) zero (``inertia.zero`` = 1)."""
         vals = np.ascontiguousarray(vals, dtype=float)
-        corner = _assemble_band(self._slot, self._ends, vals, self.ab, self.bcol, self._colmax)
-        self._ab0[:] = self.ab  # for the residuals of iterative refinement
-        self._corner = corner
-        bad = _band_ldl(self.ab, self.kl, self.d, self.last, self._colmax, PIVOT_REL,
-                        self._lj)
-        self.inertia = Inertia(0, 0, 1)
-        if bad >= 0:
-            return False
-        self.x2[:] = self.bcol
-        _band_solve(self.ab, self.d, self.last, self.x2)
-        self.schur = corner - float(self.bcol @ self.x2)
-        scale = max(abs(corner), float(np.max(np.abs(self.bcol), initial=0.0)))
-        if not (abs(self.schur) > PIVOT_REL * scale) or not np.isfinite(self.schur):
-            return False
-        npos = int(np.count_nonzero(self.d > 0.0)) + (self.schur > 0.0)
-        self.inertia = Inertia(npos, self.size - npos, 0)
-        return True
-
-    def _solve_permuted(self, rp: np.ndarray) -> np.ndarray:
-        x = np.ascontiguousarray(rp, dtype=float).copy()
-        x1 = x[:-1]
-        _band_solve(self.ab, self.d, self.last, x1)
-        xb = (x[-1] - float(self.bcol @ x1)) / self.schur
-        x1 -= self.x2 * xb
-        x[-1] = xb
-        return x
+        ok, self._corner, self.schur, npos = _factor(
+            self._use, self._slot, self._ends, vals, self.ab, self._ab0, self.bcol, self.x2, self.d,
+            self.last, self._colmax, self._lj, self._kabs, PIVOT_REL)
+        self.inertia = Inertia(npos, self.size - npos, 0) if ok else Inertia(0, 0, 1)
+        return bool(ok)
 
     def solve(self, rhs: np.ndarray, refine: bool = False) -> np.ndarray:
         """Solution in the caller's (unordered) indexing; with ``refine`` iterative refinement
         until the residual test holds (non-finite values when it does not)."""
-        bp = np.ascontiguousarray(rhs[self.order], dtype=float)
-        xp = self._solve_permuted(bp)
-        if refine:
-            xp = self._refine(bp, xp)
         out = np.empty(self.size)
-        out[self.order] = xp
+        _solve(self.ab, self._ab0, self.d, self.last, self.bcol, self.x2, self.schur,
+               self._corner, self._kabs, self.order, np.ascontiguousarray(rhs, dtype=float),
+               out, REFINE_STEPS if refine else 0, REFINE_TARGET, REFINE_TOL)
         return out
-
-    def _refine(self, bp: np.ndarray, xp: np.ndarray) -> np.ndarray:
-        """Iterative refinement of xp against K(vals) (both in the elimination order)."""
-        r = np.empty(self.size)
-        bnorm = float(np.max(np.abs(bp), initial=0.0))
-        for step in range(REFINE_STEPS + 1):
-            res, scale = _residual(self._ab0, self.kl, self.bcol, self._corner, xp, bp, r)
-            if res <= REFINE_TARGET * (bnorm + scale):
-                return xp
-            if step == REFINE_STEPS:
-                break
-            xp = xp + self._solve_permuted(r)
-        return xp if res <= REFINE_TOL * (bnorm + scale) else np.full(self.size, np.nan)
 
 
 class BorderedBandedKkt:
