@@ -124,7 +124,8 @@ class _Pattern:
     jmask: np.ndarray  # Jacobian entries of free columns
     jr: np.ndarray  # their rows
     jc: np.ndarray  # their free columns
-    kkt: BorderedBandedKkt
+    jidx: np.ndarray  # their positions in the Jacobian values
+    kkt: BandLdlKkt | BorderedBandedKkt
 
 
 @dataclass
@@ -241,9 +242,17 @@ class InteriorPointSolver:
         k_cols = np.concatenate([w_c, np.arange(nf), jc[jmask], nf + jr[jmask],
                                  nf + np.arange(m)])
         order = self._stage_order(pos, nf)
-        kkt = (BandLdlKkt(k_rows, k_cols, order) if self.kkt_method == KKT_LDL
-               else BorderedBandedKkt(k_rows, k_cols, order))
-        return _Pattern(key, nf, hmask, w_r, w_c, jmask, jr[jmask], jc[jmask], kkt), qmask
+        jidx = np.flatnonzero(jmask)
+        # where each entry's value lives: (Hessian values, Q values, diagonal, Jacobian
+        # values, -delta_c), see _kkt_sources
+        nq = int(np.count_nonzero(qmask))
+        part = np.repeat(np.arange(5), [np.count_nonzero(hmask), nq, nf, 2 * len(jidx), m])
+        idx = np.concatenate([np.flatnonzero(hmask), np.arange(nq), np.arange(nf), jidx, jidx,
+                              np.arange(m)])
+        kkt = (BandLdlKkt(k_rows, k_cols, order, sources=(part, idx))
+               if self.kkt_method == KKT_LDL else BorderedBandedKkt(k_rows, k_cols, order))
+        return _Pattern(key, nf, hmask, w_r, w_c, jmask, jr[jmask], jc[jmask], jidx,
+                        kkt), qmask
 
     # --- problem data ---------------------------------------------------------------------------
     def _problem(self) -> _Problem:
@@ -481,8 +490,8 @@ class InteriorPointSolver:
         pat, vf = prob.pat, it_.v[prob.free]
         sl = np.where(prob.hasl, vf - prob.lbf, 1.0)
         su = np.where(prob.hasu, prob.ubf - vf, 1.0)
-        jvm = it_.jv[pat.jmask]
-        Jty = np.bincount(pat.jc, weights=jvm * it_.y[pat.jr], minlength=pat.nf)  # J' y
+        Jty = np.empty(pat.nf)
+        _kkt.jt_times(it_.jv, pat.jidx, pat.jr, pat.jc, it_.y, Jty)
         gf = self._gradient(prob, it_.v)[prob.free]
         rd = gf + Jty - it_.zl + it_.zu
         viol = float(np.max(np.abs(it_.cv)))
@@ -491,7 +500,7 @@ class InteriorPointSolver:
         comp = np.max(np.concatenate([np.where(prob.hasl, sl * it_.zl, 0.0),
                                       np.where(prob.hasu, su * it_.zu, 0.0)]))
         err0 = max(float(np.max(np.abs(rd))) / s_d, viol, float(comp) / s_d)
-        return {"sl": sl, "su": su, "jvm": jvm, "Jty": Jty, "gf": gf, "rd": rd, "viol": viol,
+        return {"sl": sl, "su": su, "Jty": Jty, "gf": gf, "rd": rd, "viol": viol,
                 "s_d": s_d, "err0": err0}
 
     def _update_barrier(self, prob: _Problem, it_: _Iterate, res: dict) -> None:
@@ -513,7 +522,7 @@ class InteriorPointSolver:
     def _newton_step(self, prob: _Problem, it_: _Iterate, res: dict) -> dict:
         """The primal-dual step (dx, dy, dzl, dzu) and its step bounds; W regularized by
         delta_w until the curvature test holds."""
-        pat, nf, mu = prob.pat, prob.pat.nf, it_.mu
+        nf, mu = prob.pat.nf, it_.mu
         sl, su = res["sl"], res["su"]
         t0 = time.perf_counter()
         hv = self.nlp.lagrangian_hessian(it_.ev, it_.y)
@@ -522,8 +531,7 @@ class InteriorPointSolver:
         sig = np.where(prob.hasl, it_.zl / sl, 0.0) + np.where(prob.hasu, it_.zu / su, 0.0)
         grad_b = (res["gf"] + res["Jty"] - np.where(prob.hasl, mu / sl, 0.0)
                   + np.where(prob.hasu, mu / su, 0.0))
-        w_vals = np.concatenate([hv[pat.hmask], prob.qvals])  # the Hessian entries, for the test
-        sol = self._factor_with_inertia_correction(pat, w_vals, sig, res["jvm"], grad_b,
+        sol = self._factor_with_inertia_correction(prob, hv, sig, it_.jv, grad_b,
                                                    np.concatenate([-grad_b, -it_.cv]), mu)
         dx = sol[:nf]
         dzl = np.where(prob.hasl, mu / sl - it_.zl - it_.zl / sl * dx, 0.0)
@@ -539,20 +547,42 @@ class InteriorPointSolver:
         return {"dx": dx, "dy": sol[nf:], "dzl": dzl, "dzu": dzu, "a_max": a_max, "az": az,
                 "tau": tau, "grad_b": grad_b, "sl": sl, "su": su}
 
-    def _factor_with_inertia_correction(self, pat: _Pattern, w_vals, sig, jvm, grad_b, rhs,
+    def _factor_with_inertia_correction(self, prob: _Problem, hv, sig, jv, grad_b, rhs,
                                         mu: float) -> np.ndarray:
-        """The solution of [W + Sigma + delta_w I, J'; J, -delta_c I] sol = rhs with delta_w
-        (and delta_c) from IPOPT's inertia correction when the factorization gives the
-        inertia and ``inertia_rule`` is INERTIA_IPOPT, else from the curvature test."""
-        if self.inertia_rule == INERTIA_IPOPT and pat.kkt.inertia is not None:
-            return self._factor_ipopt(pat, w_vals, sig, jvm, rhs, mu)
-        return self._factor_curvature(pat, w_vals, sig, jvm, grad_b, rhs)
+        """The solution of [W + Sigma + delta_w I, J'; J, -delta_c I] sol = rhs (W from the
+        Hessian values hv and Q, J from the Jacobian values jv) with delta_w (and delta_c)
+        from IPOPT's inertia correction when the factorization gives the inertia and
+        ``inertia_rule`` is INERTIA_IPOPT, else from the curvature test."""
+        kin = (prob.pat, hv, prob.qvals, sig, jv)
+        if self.inertia_rule == INERTIA_IPOPT and prob.pat.kkt.inertia is not None:
+            return self._factor_ipopt(kin, rhs, mu)
+        return self._factor_curvature(kin, grad_b, rhs)
 
-    def _kkt_values(self, w_vals, sig, jvm, shift: float, delta_c: float) -> np.ndarray:
-        vals = np.concatenate([w_vals, sig + shift, jvm, jvm, np.full(self.m, -delta_c)])
+    def _kkt_sources(self, kin, shift: float, delta_c: float) -> tuple:
+        """The arrays the KKT values live in (the order of _kkt_pattern's ``part``)."""
+        pat, hv, qvals, sig, jv = kin
+        return (hv, qvals, sig + shift, jv, np.full(self.m, -delta_c))
+
+    def _kkt_values(self, kin, shift: float, delta_c: float) -> np.ndarray:
+        """The KKT matrix's COO values (the order of _kkt_pattern's k_rows / k_cols)."""
+        pat, hv, qvals, sig, jv = kin
+        jvm = jv[pat.jmask]
+        return np.concatenate([hv[pat.hmask], qvals, sig + shift, jvm, jvm,
+                               np.full(self.m, -delta_c)])
+
+    def _factor_kkt(self, kin, shift: float, delta_c: float) -> bool:
+        """Factor the KKT matrix of kin with delta_w = shift and delta_c (the LDL' straight
+        from the arrays the values are in); logged in ``kkt_log`` if that is a list."""
+        kkt = kin[0].kkt
+        if isinstance(kkt, BandLdlKkt):
+            srcs = self._kkt_sources(kin, shift, delta_c)
+            if self.kkt_log is not None:
+                self.kkt_log.append((kkt, kkt.values_of(srcs)))
+            return kkt.factor_sources(srcs)
+        vals = self._kkt_values(kin, shift, delta_c)
         if self.kkt_log is not None:
-            self.kkt_log.append((self._pattern[0].kkt, vals))
-        return vals
+            self.kkt_log.append((kkt, vals))
+        return kkt.factor(vals)
 
     def _next_shift(self, shift: float) -> float:
         """delta_w of the next trial (IC-2 .. IC-4): the first from the last shift (delta_w_0
@@ -562,15 +592,15 @@ class InteriorPointSolver:
                     else max(DELTA_W_MIN, KAPPA_W_MINUS * self._last_shift))
         return shift * (KAPPA_W_PLUS_BAR if self._last_shift == 0.0 else KAPPA_W_PLUS)
 
-    def _factor_ipopt(self, pat: _Pattern, w_vals, sig, jvm, rhs, mu: float) -> np.ndarray:
+    def _factor_ipopt(self, kin, rhs, mu: float) -> np.ndarray:
         """Waechter and Biegler (2006) Sec. 3.1: the first trial with delta_w = 0; until the
         inertia is (nf, m, 0), raise delta_w; a singular matrix (a zero pivot, or a solve
         that iterative refinement cannot make accurate) also sets delta_c =
         delta_c_bar mu^kappa_c."""
-        nf, m, kkt = pat.nf, self.m, pat.kkt
+        nf, m, kkt = kin[0].nf, self.m, kin[0].kkt
         shift, delta_c = 0.0, DELTA_C
         while True:
-            ok = kkt.factor(self._kkt_values(w_vals, sig, jvm, shift, delta_c))
+            ok = self._factor_kkt(kin, shift, delta_c)
             if ok and kkt.inertia.pos == nf and kkt.inertia.neg == m:
                 sol = kkt.solve(rhs, refine=True)
                 if np.all(np.isfinite(sol)):
@@ -585,16 +615,18 @@ class InteriorPointSolver:
             self._last_shift = shift
         return sol
 
-    def _factor_curvature(self, pat: _Pattern, w_vals, sig, jvm, grad_b, rhs) -> np.ndarray:
+    def _factor_curvature(self, kin, grad_b, rhs) -> np.ndarray:
         """Factor and solve for ``rhs``, raising delta_w (first delta_w_0 or kappa_w^- x the
         last, then x kappa_w^+) until the curvature along the tangential step d_t (J d_t = 0,
         the solution for (-grad, 0)) is positive: the normal component may see negative
         curvature without harm (Chiang and Zavala 2016)."""
+        pat, hv, qvals, sig, _ = kin
         nf, m, kkt = pat.nf, self.m, pat.kkt
+        w_vals = np.concatenate([hv[pat.hmask], qvals])  # the Hessian entries, for the test
         refine = kkt.inertia is not None  # the LDL' (static pivots) is refined
         shift = 0.0
         while True:
-            if not kkt.factor(self._kkt_values(w_vals, sig, jvm, shift, DELTA_C)):
+            if not self._factor_kkt(kin, shift, DELTA_C):
                 raise _Stop(SolverStatus.SINGULAR, "singular KKT matrix")
             sol = kkt.solve(rhs, refine=refine)
             if not np.all(np.isfinite(sol)):

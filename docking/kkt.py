@@ -132,6 +132,21 @@ def _band_solve(ab, d, last, b):
 
 
 @_jit
+def _gather(srcs, part, idx, out):
+    """out[t] = srcs[part[t]][idx[t]]: the COO values from the arrays they live in."""
+    for t in range(part.shape[0]):
+        out[t] = srcs[part[t]][idx[t]]
+
+
+@_jit
+def jt_times(vals, jidx, jr, jc, y, out):
+    """out = J' y over the kept Jacobian entries (values vals[jidx], rows jr, columns jc)."""
+    out[:] = 0.0
+    for t in range(jidx.shape[0]):
+        out[jc[t]] += vals[jidx[t]] * y[jr[t]]
+
+
+@_jit
 def _factor(use, slot, ends, vals, ab, ab0, bcol, x2, d, last, colmax, lj, kabs, pivot_rel):
     """Assemble and factor: the band's L D L', x2 = A11^-1 bcol and the border's pivot (the
     Schur complement corner - bcol' x2). Returns (ok, corner, schur, number of positive
@@ -236,9 +251,12 @@ class BandLdlKkt:
     """L D L' of a symmetric matrix given by COO entries (both triangles; duplicates summed)
     that is banded in the elimination order ``order`` except for its last unknown (the
     border, T): the band by :func:`_band_ldl`, the border by its Schur complement, which is
-    the last pivot. Built once per sparsity pattern; :meth:`factor` takes the values."""
+    the last pivot. Built once per sparsity pattern; :meth:`factor` takes the values, or
+    :meth:`factor_sources` the arrays they are in (``sources`` = (part, idx) of every entry:
+    value e is srcs[part[e]][idx[e]]; no concatenated copy)."""
 
-    def __init__(self, rows: np.ndarray, cols: np.ndarray, order: np.ndarray):
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, order: np.ndarray,
+                 sources: tuple[np.ndarray, np.ndarray] | None = None):
         n = len(order)
         inv = np.empty(n, dtype=np.int64)
         inv[order] = np.arange(n)
@@ -254,6 +272,13 @@ class BandLdlKkt:
         slot[col] = -2 - c[col]
         slot[lower & (r == nb) & (c == nb)] = -1
         self._use = np.flatnonzero(slot > -3 - nb).astype(np.int64)  # the lower triangle
+        if sources is not None:  # the used entries' sources, and their values in order
+            self._part = np.asarray(sources[0], np.int64)[self._use]
+            self._idx = np.asarray(sources[1], np.int64)[self._use]
+            self._sources = (np.asarray(sources[0], np.int64),
+                             np.asarray(sources[1], np.int64))
+            self._used_vals = np.zeros(len(self._use))
+            self._iota = np.arange(len(self._use), dtype=np.int64)
         self._slot = slot[self._use]
         self._ends = np.stack([c, r], axis=1)[self._use].astype(np.int64)
         self.size, self.order, self.inv = n, np.asarray(order, np.int64), inv
@@ -276,6 +301,22 @@ class BandLdlKkt:
             self.last, self._colmax, self._lj, self._kabs, PIVOT_REL)
         self.inertia = Inertia(npos, self.size - npos, 0) if ok else Inertia(0, 0, 1)
         return bool(ok)
+
+    def factor_sources(self, srcs: tuple[np.ndarray, ...]) -> bool:
+        """:meth:`factor` of the values srcs[part[e]][idx[e]] (``sources`` of the constructor;
+        srcs: contiguous float arrays)."""
+        _gather(srcs, self._part, self._idx, self._used_vals)
+        ok, self._corner, self.schur, npos = _factor(
+            self._iota, self._slot, self._ends, self._used_vals, self.ab, self._ab0, self.bcol,
+            self.x2, self.d, self.last, self._colmax, self._lj, self._kabs, PIVOT_REL)
+        self.inertia = Inertia(npos, self.size - npos, 0) if ok else Inertia(0, 0, 1)
+        return bool(ok)
+
+    def values_of(self, srcs: tuple[np.ndarray, ...]) -> np.ndarray:
+        """The COO values (all entries) of srcs, e.g. for :func:`compare_factorizations`."""
+        out = np.empty(len(self._sources[0]))
+        _gather(srcs, self._sources[0], self._sources[1], out)
+        return out
 
     def solve(self, rhs: np.ndarray, refine: bool = False) -> np.ndarray:
         """Solution in the caller's (unordered) indexing; with ``refine`` iterative refinement
@@ -392,4 +433,4 @@ def warm_up() -> None:
 
 
 __all__ = ["ENABLED", "BandLdlKkt", "BorderedBandedKkt", "Inertia", "compare_factorizations",
-           "warm_up"]
+           "jt_times", "warm_up"]
