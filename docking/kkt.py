@@ -33,10 +33,9 @@ import numpy as np
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 PIVOT_REL = 1e-13  # |d_k| <= this x max |K[:, k]|: a (numerically) zero pivot
-REFINE_TOL = 1e-10  # |K x - b| <= this x (|b| + |K| |x|) (inf-norms; IPOPT: residual_ratio_max)
-#   after the refinement steps, else the solve fails
-REFINE_TARGET = 1e-14  # refinement stops once the residual ratio is below this (static pivots
-#   lose digits to growth that partial pivoting would not: refined to near the LU's accuracy)
+REFINE_TOL = 1e-10  # |K x - b| <= this x (|b| + |K| |x|) (inf-norms; IPOPT: residual_ratio_max):
+#   refined until it holds, else the solve fails. (A target of 1e-14, near the LU's accuracy,
+#   gave the same iterates on bench ocp's N = 40 problems at ~0.1 ms more per refined solve)
 REFINE_STEPS = 3  # iterative-refinement steps at most
 ENABLED = os.environ.get("RLPF_NO_JIT", "") not in ("1", "true", "yes")
 
@@ -209,11 +208,10 @@ def _residual(ab0, bcol, corner, x, b, r):
 
 
 @_jit
-def _solve(ab, ab0, d, last, bcol, x2, schur, corner, kabs, order, rhs, out, steps, target,
-           tol):
+def _solve(ab, ab0, d, last, bcol, x2, schur, corner, kabs, order, rhs, out, steps, tol):
     """out (caller's order) of K out = rhs; with steps > 0 iterative refinement until the
-    residual ratio |r| / (|b| + |K| |x|) is below target (at most ``steps``), out = nan when
-    it ends above tol. Returns the last residual ratio (0 without refinement)."""
+    residual ratio |r| / (|b| + |K| |x|) is below tol (at most ``steps``; out = nan when it
+    stays above). Returns the last residual ratio (0 without refinement)."""
     n = order.shape[0]
     b = np.empty(n)
     for k in range(n):
@@ -227,7 +225,7 @@ def _solve(ab, ab0, d, last, bcol, x2, schur, corner, kabs, order, rhs, out, ste
         kmax = np.max(kabs)
         for step in range(steps + 1):
             ratio = _residual(ab0, bcol, corner, x, b, r) / (bnorm + kmax * np.max(np.abs(x)))
-            if ratio <= target or step == steps:
+            if ratio <= tol or step == steps:
                 break
             _solve_bordered(ab, d, last, bcol, x2, schur, r)
             x += r
@@ -291,6 +289,7 @@ class BandLdlKkt:
         self._lj = np.zeros(self.kl + 1)
         self._kabs = np.zeros(n)
         self.schur = 0.0
+        self.residual_ratio = 0.0  # of the last refined solve
         self.inertia = Inertia(0, 0, n)
 
     def factor(self, vals: np.ndarray) -> bool:
@@ -322,9 +321,10 @@ class BandLdlKkt:
         """Solution in the caller's (unordered) indexing; with ``refine`` iterative refinement
         until the residual test holds (non-finite values when it does not)."""
         out = np.empty(self.size)
-        _solve(self.ab, self._ab0, self.d, self.last, self.bcol, self.x2, self.schur,
-               self._corner, self._kabs, self.order, np.ascontiguousarray(rhs, dtype=float),
-               out, REFINE_STEPS if refine else 0, REFINE_TARGET, REFINE_TOL)
+        self.residual_ratio = _solve(
+            self.ab, self._ab0, self.d, self.last, self.bcol, self.x2, self.schur,
+            self._corner, self._kabs, self.order, np.ascontiguousarray(rhs, dtype=float), out,
+            REFINE_STEPS if refine else 0, REFINE_TOL)
         return out
 
 
