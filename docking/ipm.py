@@ -407,19 +407,20 @@ class InteriorPointSolver:
         n, nf = self.n, prob.pat.nf
         use_warm = (warm and not restart and self.warm is not None
                     and self.warm.zl.shape == (nf,) and self.warm.y.shape == (self.m,))
-        v = np.empty(self.nv)
+        v = np.zeros(self.nv)
         v[:n] = x0
-        v[n:] = 0.0
-        g0, _, _ = self.nlp.constraints(x0, False)
-        v[n:] = g0[self.ineq]
-        v = np.where(prob.fixed, prob.lb, v)
+        v = np.where(prob.fixed, prob.lb, v)  # (the slacks are never fixed)
+        t0 = time.perf_counter()
+        g0, _, _ = self.nlp.constraints(v[:n], False)
+        self._times[0] += time.perf_counter() - t0
+        v[n:] = g0[self.ineq]  # so c(v) = (g_eq - lbg_eq, 0)
         resuming = use_warm and self.warm.mu is not None  # an unconverged iterate
         if warm and not restart and not resuming and self.jump_viol is not None:
             # a warm start far from feasible (the target or the start jumped): the active
             # bounds will change, which a tiny barrier parameter cannot follow (the steps are
             # cut to nothing by the fraction to the boundary): start as a restart
-            cv0, _, _ = self._eval(v, False)
-            restart = float(np.max(np.abs(cv0))) > self.jump_viol
+            viol0 = float(np.max(np.abs(g0[self.eq] - self._lbg_eq), initial=0.0))
+            restart = viol0 > self.jump_viol
         self._restarted = restart
         use_warm = use_warm and not restart
         semi = warm and not use_warm
