@@ -188,40 +188,66 @@ class InteriorPointSolver:
             _kkt.warm_up()  # numba's compiled kernels loaded before the first (timed) solve
 
     def _stage_lists(self) -> None:
-        """Variables (x then slacks), slacks and rows of every stage, and the border."""
+        """The variables of every stage, and the border."""
         nlp = self.nlp
         slack_stage = nlp.row_stage[self.ineq]
         var_stage = np.r_[nlp.var_stage, slack_stage]
         n_st = int(np.max(nlp.row_stage)) + 2
         self._st_vars = [np.flatnonzero(var_stage[:self.n] == k) for k in range(n_st)]
-        self._st_slacks = [self.n + np.flatnonzero(slack_stage == k) for k in range(n_st)]
-        self._st_rows = [np.flatnonzero(nlp.row_stage == k) for k in range(n_st)]
         self._border = np.flatnonzero(var_stage == BORDER)
         if len(self._border) != 1:
             raise ValueError("the interior point needs exactly one border variable (T)")
 
+    def _row_spans(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First and last stage of the free variables in every row (the border and slacks
+        not counted; -1 for none)."""
+        nlp = self.nlp
+        keep = pos[nlp.jac_cols] >= 0
+        keep &= nlp.var_stage[nlp.jac_cols] != BORDER
+        r, st = nlp.jac_rows[keep], nlp.var_stage[nlp.jac_cols[keep]]
+        lo = np.full(self.m, np.iinfo(np.int64).max)
+        hi = np.full(self.m, -1)
+        np.minimum.at(lo, r, st)
+        np.maximum.at(hi, r, st)
+        return np.where(hi < 0, -1, lo), hi
+
     def _stage_order(self, pos: np.ndarray, nf: int) -> np.ndarray:
-        """KKT unknowns (free variables, then rows) in stage order: stage k's free variables,
-        its slacks and its rows, ..., the border variable (T) last. In this order the KKT
-        matrix is banded (half-bandwidth ~ 3 knots' worth) except for T's row and column.
-        A stage with fewer free variables than rows (the fixed start) has its rows after the
-        next stage's variables: the LDL' pivots without pivoting, and a defect row pivots on
-        a knot's states (d defect / dz ~ I); before them its pivot would be -delta_c."""
-        parts, late = [], None
-        for vs, ss, rs in zip(self._st_vars, self._st_slacks, self._st_rows, strict=True):
-            pv, ps = pos[vs], pos[ss]
-            pv, ps = pv[pv >= 0], ps[ps >= 0]
-            parts += [pv] if late is None else [pv, late]
-            parts.append(ps)
-            late = None
-            if len(pv) + len(ps) >= len(rs):
-                parts.append(nf + rs)
-            else:
-                late = nf + rs
-        if late is not None:
-            parts.append(late)
-        parts.append(pos[self._border])
-        return np.concatenate(parts).astype(int)
+        """KKT unknowns (free variables, then rows) in stage order, T last: the KKT matrix is
+        banded (half-bandwidth ~ 3 knots' worth) except for T's row and column. The LDL'
+        pivots without pivoting, so every row follows free variables it can pivot on (else
+        its pivot would be -delta_c): stage k's free variables, then the rows whose free
+        variables are all in stage k (the u r rows of knot k) each with its slack after it,
+        then the rows from stage k to k+1 (the defects, which pivot on the knot's states:
+        d defect / dz ~ I) when stage k has at least as many free variables as they are; else
+        (the fixed start) after the next stage's variables. A slack after its row pivots on
+        the row even when it has no bounds (no barrier term); a row without free variables
+        (at the fixed engagement pose) and its slack are a 2 x 2 block of their own."""
+        lo, hi = self._row_spans(pos)
+        slack_of = np.full(self.m, -1)
+        slack_of[self.ineq] = pos[self.n + np.arange(len(self.ineq))]
+        parts, late = [], []
+
+        def put_rows(rows):
+            for r in rows:
+                parts.extend([nf + r] if slack_of[r] < 0 else [nf + r, slack_of[r]])
+
+        for k, vs in enumerate(self._st_vars):
+            pv = pos[vs]
+            pv = pv[pv >= 0]
+            parts.extend(pv)
+            put_rows(late)
+            put_rows(np.flatnonzero((lo == k) & (hi == k)))
+            span = np.flatnonzero((lo == k) & (hi > k))
+            late = [] if len(pv) >= len(span) else list(span)
+            if not late:
+                put_rows(span)
+        put_rows(late)
+        put_rows(np.flatnonzero(hi < 0))
+        parts.extend(pos[self._border])
+        order = np.asarray(parts, dtype=int)
+        if len(order) != nf + self.m or len(np.unique(order)) != len(order):
+            raise ValueError("the KKT stage order does not cover every unknown once")
+        return order
 
     def _kkt_pattern(self, fixed: np.ndarray, Qc, key: tuple) -> tuple[_Pattern, np.ndarray]:
         """Index maps of the KKT matrix [W + Sigma, J'; J, -delta_c] on the free variables."""

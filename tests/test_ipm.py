@@ -227,3 +227,24 @@ def test_time_limited_warm_solve_is_resumed(spec):
     ref = DockingOcp(spec, OcpSettings(knots=30, cold_method="nlp")).solve(
         z, PALLET, warm_start=False)
     assert nxt.cost["J"] == pytest.approx(ref.cost["J"], rel=5e-3)
+
+
+def test_kkt_order_pivots_rows_without_bounds(spec):
+    """Keep-out slots without an obstacle are rows whose slack has no bounds (no barrier term,
+    a zero diagonal): in the stage order the LDL' pivots such a slack after its row, so a
+    KKT matrix of the right inertia (W = I on x, 0 on the slacks, positive definite on the
+    null space of J) factors at delta_w = 0 with inertia (free variables, rows)."""
+    ocp = DockingOcp(spec, OcpSettings(knots=10, keepout_slots=2, cold_method="ipm"))
+    ocp.nlp_fallback = False
+    assert ocp.solve(START, PALLET, warm_start=False).success
+    solver = ocp.interface_solver("ipm")
+    prob = solver._problem()
+    free_slack = (prob.free >= solver.n) & ~prob.hasl & ~prob.hasu
+    assert np.count_nonzero(free_slack) == 10 * 2  # every slot's row is unbounded
+    v = np.where(prob.fixed, prob.lb, 0.1)  # any point: its Jacobian is what matters
+    _, jv, _ = solver._constraints(v, True)
+    pat = prob.pat
+    sig = np.where(free_slack, 0.0, 1.0)
+    kin = (pat, np.zeros(len(solver.nlp.hess_rows)), np.zeros_like(prob.qvals), sig, jv)
+    assert solver._factor_kkt(kin, 0.0, ipm.DELTA_C)
+    assert (pat.kkt.inertia.pos, pat.kkt.inertia.neg) == (pat.nf, solver.m)
