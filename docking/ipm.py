@@ -6,10 +6,12 @@ Program. 106) in a reduced form: log barrier on the bounds, primal-dual Newton s
 KKT system with the bound multipliers eliminated, fraction-to-the-boundary rule, monotone
 (Fiacco-McCormick) barrier decrease, and the filter line search on (theta = |c|_1, phi =
 barrier objective) with the switching condition, the Armijo test and one second-order
-correction; no restoration phase (a stall is reported instead). The inertia correction uses
-the inertia-free curvature test of Chiang and Zavala (2016) because the banded LU gives no
-inertia. The KKT matrix, in stage order, is banded except for the manoeuvre time's row and
-column: :class:`BorderedBandedKkt` (LAPACK gbtrf + a Schur complement).
+correction; no restoration phase (a stall is reported instead). The KKT matrix, in stage
+order, is banded except for the manoeuvre time's row and column; it is factored by the banded
+LDL' of :class:`docking.kkt.BandLdlKkt` (numba; T's pivot is the Schur complement), whose
+inertia drives IPOPT's inertia correction (Section 3.1). Without numba it is LAPACK's banded LU
+(:class:`docking.kkt.BorderedBandedKkt`, the peer ``bench ocp`` compares it with), which gives
+no inertia: then the inertia-free curvature test of Chiang and Zavala (2016) is used.
 
 It solves, with one slack s per inequality row of g (lbg < ubg),
 
@@ -548,7 +550,7 @@ class InteriorPointSolver:
     # --- Newton step with the inertia correction (Section 3.1) ----------------------------------
     def _newton_step(self, prob: _Problem, it_: _Iterate, res: dict) -> dict:
         """The primal-dual step (dx, dy, dzl, dzu) and its step bounds; W regularized by
-        delta_w until the curvature test holds."""
+        delta_w (the inertia correction, :meth:`_factor_with_inertia_correction`)."""
         nf, mu = prob.pat.nf, it_.mu
         sl, su = res["sl"], res["su"]
         t0 = time.perf_counter()

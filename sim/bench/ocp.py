@@ -10,6 +10,8 @@
    the project's interior point beside its peer, IPOPT with exact Hessians on the same
    :class:`docking.nlp.DockingNlp`, interleaved problem by problem: CPU and wall medians and
    p99, iterations, ratios, equal optima, failures.
+4. The interior point's KKT factorization (the banded LDL' of docking/kkt.py) beside its library
+   peer, LAPACK's banded LU, on the same KKT matrices of cold solves: time ratio and agreement.
 """
 
 from __future__ import annotations
