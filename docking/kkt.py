@@ -1,23 +1,22 @@
-"""Sparse LDL^T of the interior point's KKT matrix (numba), with its inertia.
+"""Banded LDL' of the interior point's KKT matrix (numba), with its inertia; and its library peer.
 
 The matrix K = [W + Sigma + delta_w I, J'; J, -delta_c I] of :mod:`docking.ipm` is symmetric and
 quasi-definite once W + Sigma + delta_w I is positive definite on the null space of J; in the
-stage order of the interior point (a stage's free variables before the rows they pivot, the
-manoeuvre time T last) it is factored without pivoting as K = L D L' with 1 x 1 pivots (static
-pivoting). Sylvester's law of inertia gives the inertia of K from the signs of D: the inertia
-correction of Waechter and Biegler (2006, Sec. 3.1) reads it (n_+ = free variables, n_- = rows
-is the correct inertia). T's row and column are the last of L: its pivot is the Schur complement
-of the rest (the border of :class:`docking.ipm.BorderedBandedKkt`), so it needs no separate step.
+stage order of the interior point (every row after free variables it pivots on, the manoeuvre
+time T last) it is banded except for T's row and column, and :class:`BandLdlKkt` factors it
+without pivoting as K = L D L' with 1 x 1 pivots (static pivoting): the band in place (a
+right-looking rank-1 update per column, each column's updates cut at its last nonzero), T's
+pivot the Schur complement corner - b' A^-1 b of the border b. Sylvester's law of inertia gives
+the inertia of K from the signs of D: the inertia correction of Waechter and Biegler (2006,
+Sec. 3.1) reads it (n_+ = free variables, n_- = rows is the correct inertia). A pivot that is
+not finite or not above PIVOT_REL x the largest entry of its row and column is a failure (the
+caller raises delta_w / delta_c), as is a solve whose residual ratio stays above REFINE_TOL
+after REFINE_STEPS of iterative refinement (as IPOPT refines its solves: static pivots lose
+digits to growth that partial pivoting would not).
 
-Algorithm: the up-looking sparse LDL' (row k of L by a sparse triangular solve with the rows
-above; Davis, "Algorithm 849: A concise sparse Cholesky factorization package", ACM TOMS 31,
-2005). The symbolic part (elimination tree, the pattern of every row of L, where each entry is
-stored) is computed once per sparsity pattern; the numeric part is a compiled loop over it.
-Pattern entries are only those that can be nonzero (``keep``); a pivot that is not finite or
-smaller than PIVOT_REL x the largest entry of its column of K is a failure (the caller raises
-delta_w / delta_c), as is a solve whose residual stays above REFINE_TOL after REFINE_STEPS of
-iterative refinement (as IPOPT refines its solves). The library peer on the same matrices is
-LAPACK's banded LU with partial pivoting (``BorderedBandedKkt``; :func:`compare_factorizations`).
+The library peer on the same matrices is :class:`BorderedBandedKkt`, LAPACK's banded LU with
+partial pivoting (dgbtrf / dgbtrs) and the same Schur complement for the border, no inertia;
+:func:`compare_factorizations` times both on logged KKT matrices (``bench ocp`` prints it).
 
 Compiled once per machine (numba ``cache=True``); without numba, or with ``RLPF_NO_JIT=1``,
 :data:`ENABLED` is False and the interior point uses the banded LU.

@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
-from docking import ipm
+from docking import ipm, kkt
 from docking.collocation import NKV, NZ, HermiteSimpson
 from docking.dynamics import VehicleParams
 from docking.ipm import BorderedBandedKkt, InteriorPointSolver
@@ -127,6 +127,7 @@ def test_interior_point_reaches_snopt_optimum(spec, knots):
     assert chk.position_error < 0.01 and np.degrees(chk.heading_error) < 0.2
 
 
+@pytest.mark.skipif(not kkt.ENABLED, reason="numba kernels disabled: the LU only")
 def test_both_kkt_factorizations_reach_the_same_optimum(spec):
     """The banded LDL' with IPOPT's inertia correction (the default) and LAPACK's banded LU
     with the curvature test (without numba) reach the same optimum on a fixed problem, and the
@@ -229,6 +230,7 @@ def test_time_limited_warm_solve_is_resumed(spec):
     assert nxt.cost["J"] == pytest.approx(ref.cost["J"], rel=5e-3)
 
 
+@pytest.mark.skipif(not kkt.ENABLED, reason="numba kernels disabled: the LU only")
 def test_kkt_order_pivots_rows_without_bounds(spec):
     """Keep-out slots without an obstacle are rows whose slack has no bounds (no barrier term,
     a zero diagonal): in the stage order the LDL' pivots such a slack after its row, so a
