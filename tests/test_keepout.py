@@ -120,10 +120,9 @@ def test_select_slots_take_the_nearest_pairs_within_range(spec):
 @pytest.mark.parametrize("method", ["ipopt_exact", "ipm"])
 def test_a_plan_keeps_a_drum_beside_the_path_out_of_its_footprint(spec, method):
     """A drum 0.8 m right of the straight line: the plan without obstacles passes it inside
-    the keep-out radius; with the drum's points the cold plan (IPOPT, the default cold
-    solver; the interior point alone does not converge from the straight guess) is clear of
-    them, and a warm re-plan of either solver from 0.3 s along it stays clear."""
-    ocp = DockingOcp(spec, OcpSettings(knots=30, keepout_slots=3))
+    the keep-out radius; with the drum's points each solver's cold plan is clear of them, and
+    its warm re-plan from 0.3 s along it stays clear."""
+    ocp = DockingOcp(spec, OcpSettings(knots=30, keepout_slots=3, cold_method=method))
     drum = _drum(3.0, -0.8)
     opts = SolveOptions(fallback=False, alternate=False)
     free = ocp.solve([0, 0, 0, 0], PALLET, warm_start=False, options=opts)

@@ -101,7 +101,9 @@ class ControllerConfig:
     # outline (half of it from the fork blades) along the rest of the plan and the insertion
     keepout_slots: int = 3  # a plan whose swept footprint is not clear is solved again with
     # the laser's returns as keep-out constraints of the OCP, this many slots per knot (and
-    # its re-plans after it, docking/keepout.py); 0: such a plan is refused at once
+    # its warm re-plans after it, docking/keepout.py); 0: such a plan is refused at once
+    keepout_max_iter: int = 60  # iterations of that solve from rest (modelled time: a
+    # refusal waits for it; from a near guess a clear plan took 18-22 in tests)
     # fallbacks
     stale_time: float = 1.0  # s without a filter update: the estimate is stale, slow down
     stop_time: float = 4.0  # s without a filter update: stop (with the tips within

@@ -140,8 +140,8 @@ class ControllerState:
     scan_stamp: float = -np.inf  # s, the last scan added
     blocked: str = ""  # what blocks the running plan ('' clear)
     acquired: bool = True  # False while the target "the nearest pallet" is not chosen
-    keepout: bool = False  # plans keep the laser's returns out of the footprint (keep-out
-    # constraints of the OCP), since a plan without them was blocked
+    keepout: bool = False  # the running plan keeps the laser's returns out of its footprint
+    # (keep-out constraints of the OCP: its warm re-plans do too)
     busy_until: float = -np.inf  # s, sim time until which the solver is still busy with
     # the last re-solve (its modelled time beyond one period)
     command: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -420,7 +420,7 @@ class DockingController(LeafSystem):
             res = self._replan_moving(s, z, t, X_OP)
         if res.ok:
             hit = self.blocked(s, PlannedTrajectory(res.plan, self.params), 0.0, X_OP, z)
-            if hit and not s.keepout and cfg.keepout_slots > 0:
+            if hit and cfg.keepout_slots > 0:
                 res = self._around(s, z, t, X_OP, res, hit)
                 hit = self.blocked(s, PlannedTrajectory(res.plan, self.params), 0.0, X_OP,
                                    z) if res.ok else ""
@@ -474,14 +474,16 @@ class DockingController(LeafSystem):
                 res: PlanResult, hit: str) -> PlanResult:
         """A plan whose swept footprint is not clear solved again with the laser's returns as
         keep-out constraints, from that plan (cold on the program with keep-out slots, from
-        the same start; while a plan runs, within the re-plan budget); the plans after it
-        keep them (``s.keepout``). No plan around them is ``blocked`` (refused at rest). The
-        times and iterations of both solves are counted."""
-        s.keepout = True
+        the same start, at most ``keepout_max_iter`` iterations; while a plan runs, within the
+        re-plan budget); its warm re-plans keep them (``s.keepout``, set when it is adopted).
+        No plan around them is ``blocked`` (refused at rest). The times and iterations of
+        both solves are counted."""
         s.events.append((t, f"plan not clear ({hit}): planned around the laser's returns"))
-        limit = None if s.traj is None else self.cfg.solve_budget
-        out = self._plan(t, res.plan.start, X_OP, warm=False, time_limit=limit, s=s,
-                         guess=res.plan)
+        cfg = self.cfg
+        limit = (cfg.keepout_max_iter * cfg.iteration_time if s.traj is None
+                 else cfg.solve_budget)
+        out = self._plan(t, res.plan.start, X_OP, warm=False, time_limit=limit,
+                         guess=res.plan, keepout=True, s=s)
         for k in ("solve_time", "cpu_time", "model_time", "iterations"):
             setattr(out, k, getattr(out, k) + getattr(res, k))
         out.at_rest, out.retry = res.at_rest, res.retry
@@ -500,14 +502,15 @@ class DockingController(LeafSystem):
 
     def _plan(self, t: float, z: np.ndarray, X_OP: Pose2, warm: bool = True,
               time_limit: float | None = None, s: ControllerState | None = None,
-              guess=None) -> PlanResult:
+              guess=None, keepout: bool = False) -> PlanResult:
         """The planner's answer at time t, or an injected solver fault's (fail at once, or
-        run into the limit: the whole budget spent, no plan); with ``s.keepout`` the laser's
-        returns are keep-out constraints."""
+        run into the limit: the whole budget spent, no plan); with ``keepout``, or for a
+        warm re-plan of a running plan that has them (``s.keepout``), the laser's returns
+        are keep-out constraints."""
         mode = None if self.faults is None else self.faults.solver_mode(t)
         if mode is None:
             kw = {} if guess is None else {"guess": guess}
-            if s is not None and s.keepout:
+            if s is not None and (keepout or (warm and s.keepout and s.traj is not None)):
                 reach = float(np.hypot(X_OP.x - z[X], X_OP.y - z[Y])) + KEEPOUT_REACH
                 kw["obstacles"] = self.obstacle_points(s, X_OP, z, reach)
             return self.planner.plan(z, X_OP, warm=warm, time_limit=time_limit, **kw)
@@ -526,6 +529,7 @@ class DockingController(LeafSystem):
     def _adopt(self, s: ControllerState, res: PlanResult, t: float, degraded: bool) -> None:
         from_rest = s.traj is None
         s.cold_failures = s.pending = 0
+        s.keepout = bool((getattr(res.plan, "settings", None) or {}).get("keepout_slots", 0))
         s.traj = PlannedTrajectory(res.plan, self.params)
         s.plan_id += 1
         # a cold plan from rest starts once the solver is done (the truck held still)
