@@ -150,13 +150,15 @@ METHODS = (*INTERFACE_METHODS, "nlp")
 # the method of a plan refused before any solver ran (the reachability checks: pallet behind,
 # too close, bad approach angle): no iterations, no solver time
 NO_SOLVER = ""
-# the fastest at equal success, measured by ``bench ocp`` (issue 12; docs/vehicle_model.md):
-# cold, IPOPT with exact Hessians (50 problems per N: 50 / 50 / 50 checked plans at N = 20 /
-# 40 / 80 against the interior point's 48 / 49 / 48, the interior point 1.7-2.0x its CPU
-# time); warm, the interior point with IPOPT warm as its fallback (median CPU 0.70 / 0.49 /
-# 0.48x IPOPT warm's; the interior point alone failed 4 / 0 / 1 of 50 warm re-solves, with
-# the fallback 2 / 0 / 0, IPOPT 1 / 0 / 0: not equal at N = 20)
-MEASURED_COLD_METHOD = "ipopt_exact"
+# the fastest at equal success, measured by ``bench ocp`` (issue 12; docs/vehicle_model.md),
+# 150 problems per N at N = 20 / 40 / 80 (/work/runs/ocp150_s6, the banded LDL' of
+# docking/kkt.py): cold, the interior point (150 / 150 / 150 checked plans, as IPOPT's; the
+# same optimum on 134 / 145 / 149; median CPU 0.79 / 0.64 / 0.49x IPOPT's), with IPOPT as the
+# alternate when it fails (before the LDL': IPOPT, the interior point 1.7-2.0x its time and
+# 48 / 49 / 48 of 50); warm, the interior point with IPOPT warm as its fallback (0.62 / 0.43
+# / 0.36x IPOPT warm's; alone 129 / 146 / 150 of 150, IPOPT 128 / 146 / 150: the failures
+# are plans both reject as inaccurate)
+MEASURED_COLD_METHOD = "ipm"
 MEASURED_WARM_METHOD = "ipm"
 
 
@@ -243,8 +245,8 @@ class OcpSettings:
     # a solver of the NLP interface first, Drake's NLP solver (``solver``) as the fallback when
     # it does not converge: "ipopt_exact" (IPOPT with exact Hessians, docking/casadi_ipopt.py)
     # or "ipm" (the hand-written interior point, docking/ipm.py); "nlp": the NLP solver only.
-    # Measured (``bench ocp``, issue 12): cold, IPOPT wins (MEASURED_COLD_METHOD); warm, the
-    # interior point (MEASURED_WARM_METHOD). The closed loop's modelled compute time counts
+    # Measured (``bench ocp``, issue 12): the interior point wins cold (MEASURED_COLD_METHOD)
+    # and warm (MEASURED_WARM_METHOD). The closed loop's modelled compute time counts
     # the iterations of either (sim/closed_loop/planner.py)
     cold_method: str = MEASURED_COLD_METHOD
     warm_method: str = MEASURED_WARM_METHOD
