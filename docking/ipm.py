@@ -176,7 +176,11 @@ class InteriorPointSolver:
         self.cold_mu = MU_INIT_COLD  # initial barrier parameter of a cold start
         self.warm_mu = 1e-7  # initial barrier parameter of a warm start
         self.warm_push = 1e-5  # relative push of a warm start into the bounds
-        self.semi_warm_mu = 1e-6  # initial barrier parameter of a warm start without multipliers
+        # initial barrier parameter of a warm start without multipliers (a refinement's, from
+        # the coarse plan): 1e-3, as IPOPT starts without them (COLD_OPTIONS). At 1e-6 the
+        # closed loop's first plan of bench seed 64 (N = 30 -> 60) did not converge in 60
+        # iterations, and the plan took 279 (the third guess); at 1e-4 81, at 1e-3 61
+        self.semi_warm_mu = 1e-3
         self.restart_mu = 1e-3  # initial barrier parameter and push of a restarted warm start
         self.restart_push = 1e-3
         self.jump_viol: float | None = 0.05  # initial scaled violation of a warm start above
