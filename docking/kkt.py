@@ -24,30 +24,22 @@ Compiled once per machine (numba ``cache=True``); without numba, or with ``RLPF_
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
+from models.jit import AVAILABLE, jit
+
 PIVOT_REL = 1e-13  # |d_k| <= this x max |K[:, k]|: a (numerically) zero pivot
 REFINE_TOL = 1e-10  # |K x - b| <= this x (|b| + |K| |x|) (inf-norms; IPOPT: residual_ratio_max):
 #   refined until it holds, else the solve fails. (A target of 1e-14, near the LU's accuracy,
 #   gave the same iterates on bench ocp's N = 40 problems at ~0.1 ms more per refined solve)
 REFINE_STEPS = 3  # iterative-refinement steps at most
-ENABLED = os.environ.get("RLPF_NO_JIT", "") not in ("1", "true", "yes")
-
-try:  # pragma: no cover - import guard
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
-    ENABLED = False
-
-
-def _jit(f):
-    """Compiled (cached on disk) when numba is there; else the plain Python loop (slow)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(f) if numba is not None else f
+ENABLED = AVAILABLE
+# compiled whenever numba is installed (RLPF_NO_JIT only selects the LU path)
+_jit = jit(always=True, error_model="numpy")
 
 
 @_jit

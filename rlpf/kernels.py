@@ -17,25 +17,16 @@ edge a + u e (0 <= u <= 1) at range t > 1 nm; |denominator| < 1e-12 is parallel.
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 
 import numpy as np
 
+from models.jit import AVAILABLE, jit
+
 PARALLEL_EPS = 1e-12  # |d x e| below which a beam is parallel to an edge
 MIN_RANGE = 1e-9  # m, a hit must be farther than this
-ENABLED = os.environ.get("RLPF_NO_JIT", "") not in ("1", "true", "yes")
-
-try:  # pragma: no cover - import guard
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
-    ENABLED = False
-
-
-def _jit(f):
-    """Compiled (cached on disk) when enabled; else the plain Python loop."""
-    return numba.njit(cache=True, nogil=True)(f) if ENABLED else f
+ENABLED = AVAILABLE  # (the reference path switches it off: see below)
+_jit = jit
 
 
 @_jit
