@@ -20,6 +20,11 @@ def engagement_pose(pallet: Pose2, spec: VehicleSpec, standoff: float = 0.0) -> 
     return pallet @ Pose2(-(spec.forks.tip_x + standoff), 0.0, 0.0)
 
 
+def docked_pose(pallet: Pose2, spec: VehicleSpec, heel_gap: float) -> Pose2:
+    """X_RV docked: the fork heels ``heel_gap`` m before the face of X_RP, on its pocket axis."""
+    return pallet @ Pose2(-(spec.forks.heel_x + heel_gap), 0.0, 0.0)
+
+
 def _dubins_csc_turning(q0: np.ndarray, q1: np.ndarray, rho: float) -> float:
     """Smallest total turning (rad) of a forward Dubins path of the CSC family from pose q0 to
     q1 (x, y, heading) with turning radius rho; inf when no CSC word exists."""

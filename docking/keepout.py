@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from docking.scalar import ops
 from models.vehicle import VehicleSpec
 
 COVER_EXCESS = 0.015  # m, a disc's radius beyond its rectangle's half-width (9 discs on the
@@ -120,14 +121,21 @@ def slot_value(x, y, psi, dx, cx, cy, rho, ops):
     return (ex * ex + ey * ey - rho * rho) / (2.0 * rho)
 
 
+def slot_values_only(pose: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """g (...,) of slots with ``params`` (..., PARAMS) at poses (..., 3) (broadcast): the
+    numpy form of :func:`slot_value`."""
+    x, y, psi = pose[..., 0], pose[..., 1], pose[..., 2]
+    return slot_value(x, y, psi, *(params[..., i] for i in range(PARAMS)), ops(x))
+
+
 def slot_values(pose: np.ndarray, params: np.ndarray):
     """g (...,), its gradient (..., 3) and Hessian (..., 3, 3) in (x, y, psi) of slots with
     ``params`` (..., PARAMS) at poses (..., 3) (broadcast)."""
     dx, cx, cy, rho = (params[..., i] for i in range(PARAMS))
+    g = slot_values_only(pose, params)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     ex = pose[..., 0] + dx * c - cx
     ey = pose[..., 1] + dx * s - cy
-    g = (ex * ex + ey * ey - rho * rho) / (2.0 * rho)
     dpsi_x, dpsi_y = -dx * s, dx * c  # d(ex, ey)/dpsi
     grad = np.stack([ex, ey, ex * dpsi_x + ey * dpsi_y], axis=-1) / rho[..., None]
     H = np.zeros(g.shape + (3, 3))
@@ -138,4 +146,5 @@ def slot_values(pose: np.ndarray, params: np.ndarray):
     return g, grad, H
 
 
-__all__ = ["FootprintDiscs", "clearance", "select_slots", "slot_value", "slot_values"]
+__all__ = ["FootprintDiscs", "clearance", "select_slots", "slot_value", "slot_values",
+           "slot_values_only"]

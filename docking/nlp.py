@@ -27,7 +27,7 @@ import scipy.sparse as sps
 
 from docking.collocation import NKV, NZ, HermiteSimpson
 from docking.dynamics import PSI, R, U, X, Y
-from docking.keepout import slot_values
+from docking.keepout import slot_values, slot_values_only
 
 BORDER = -1  # stage of a variable coupled to every stage (the manoeuvre time T)
 
@@ -233,10 +233,13 @@ class DockingNlp:
         ev = self.hs.evaluate(z, w, T, jac)
         g = np.concatenate([(ev["d"] / self.row_scale).ravel(), z[1:, U] * z[1:, R]])
         if self.m_ko:
-            gk, gradk, Hk = slot_values(z[1:, [X, Y, PSI]][:, None, :],
-                                       self._ocp.keepout_params)
+            pose = z[1:, [X, Y, PSI]][:, None, :]
+            if jac:
+                gk, gradk, Hk = slot_values(pose, self._ocp.keepout_params)
+                ev["keepout"] = (gradk, Hk)
+            else:  # (trial points of a line search: the values only)
+                gk = slot_values_only(pose, self._ocp.keepout_params)
             g = np.r_[g, gk.ravel()]
-            ev["keepout"] = (gradk, Hk)
         if not jac:
             return g, None, None
         rs = (1.0 / self.row_scale)[None, :, None]

@@ -59,7 +59,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from docking.dynamics import DELTA, FX, NX, PSI, VDCMD, VDELTA, U, VehicleParams, X, Y
-from docking.guess import reachability
+from docking.guess import docked_pose, reachability
 from models.frames import Pose2, wrap_angle
 from models.vehicle import VehicleSpec
 from rlpf.laserscan import LaserScan
@@ -576,7 +576,7 @@ class DockingController(LeafSystem):
         the rest of ``traj`` from ``tau`` and of the insertion to the docked pose ('' when
         clear; from the truck's current pose when there is no plan)."""
         X_OE = self.planner.engagement(X_OP)
-        X_OD = X_OP @ Pose2(-self.cfg.heel_gap - self.spec.forks.heel_x, 0.0, 0.0)
+        X_OD = docked_pose(X_OP, self.spec, self.cfg.heel_gap)
         if traj is None:  # the insertion from where the truck is, along the pocket axis
             X_OE = Pose2(z[X], z[Y], z[PSI])
         poses = clearance.swept_poses(traj, tau, X_OE, X_OD)

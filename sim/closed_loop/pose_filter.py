@@ -182,7 +182,7 @@ class PalletPoseFilter:
             z = np.asarray(z, dtype=float)
             if np.hypot(*(z[:2] - p_OV)) <= c.acquire_range:
                 self._gather(z, R)
-        self.scans_seen += bool(detections)
+        self.scans_seen += 1  # (step calls this only for a scan with detections)
         if self.scans_seen < c.acquire_scans or not self.seen:
             return
         d = np.array([np.hypot(*(g[0][:2] - p_OV)) for g in self.seen])

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from docking.guess import engagement_pose
+from docking.guess import docked_pose, engagement_pose
 from models.frames import Pose2
 from models.vehicle import VehicleSpec
 from sim.as_built import as_built_world
@@ -272,7 +272,7 @@ def insertion_blocked(scenario: DockingScenario, spec: VehicleSpec, standoff: fl
     scene = scenario.scene
     X_WP = scene.pallets[scenario.target].X_WP
     X_WE = engagement_pose(X_WP, spec, standoff)
-    X_WD = X_WP @ Pose2(-heel_gap - spec.forks.heel_x, 0.0, 0.0)
+    X_WD = docked_pose(X_WP, spec, heel_gap)
     poses = clearance.swept_poses(None, 0.0, X_WE, X_WD, step=0.02)
     boxes = clearance.footprint_boxes(spec, margin)
     for ob in scene.obstacles:
