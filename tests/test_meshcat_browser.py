@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import threading
 import time
 
 import pytest
@@ -295,27 +294,25 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
         assert abs(x) < 0.9 and abs(y) < 0.9 and z < 1.0
     seen = {}
 
-    def watch() -> None:  # the page's readout while the run goes on (Meshcat and the
-        # simulation stay on this test's thread: Meshcat refuses calls from others)
+    def watch(t: float, t_end: float) -> None:  # the page's readout at sim time >= 2 s,
+        # taken while the simulation waits (on this test's thread, the progress callback:
+        # Meshcat refuses calls from others; a watcher thread raced the end of the run)
+        if t < 2.0 or seen:
+            return
         try:
             seen["live"] = _wait_for(
                 browser, f"const t = ({PANEL_TEXT.removeprefix('return ')}); "
-                         r"return /t +[1-9][0-9.]* s \| phase: [a-z]+/.test(t) && t",
-                timeout=120)
+                         r"return /t +[1-9][0-9.]* s \| phase: [a-z]+/.test(t) && t")
             seen["hud"] = _wait_for(browser, _hud("readout"))
             _shot(browser, "simulate_live.png")
         except AssertionError as e:
             seen["error"] = str(e)
 
-    watcher = threading.Thread(target=watch)
-    watcher.start()
-    try:
-        res = run_closed_loop(loop, timeout=6.0)  # a few seconds of recording are enough
-    finally:
-        watcher.join()
+    res = run_closed_loop(loop, timeout=6.0, progress=watch)  # a few seconds are enough
     assert "live" in seen, seen
     live = seen["live"]
     t_live, phase_live = re.search(r"t +([0-9.]+) s \| phase: ([a-z]+)", live).groups()
+    assert float(t_live) < res.sim_time - 2.0  # the page during the run, not after it
     rows = loop.visualizer.timeline  # (t, lines) of the readout, as the replay has them
     assert [x for x in live.split("\n") if x.startswith("t ")][0] in \
         [lines[0] for _, lines in rows]  # the page showed the run's state of that moment
