@@ -845,9 +845,9 @@ def test_cli_user_errors_exit_2(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------------- clearance
 def test_clearance_occupancy_and_swept_footprint(spec):
-    """Returns seen in MIN_HITS scans are obstacles (a mixed pixel in one scan is not), the
-    target's own returns are not, cells older than MEMORY are forgotten, and a pose whose
-    grown footprint holds an obstacle is found."""
+    """Returns seen in MIN_HITS scans are obstacles at their centroid (a mixed pixel in one
+    scan is not), the target's own returns are not, cells older than MEMORY are forgotten,
+    and a pose whose grown footprint holds an obstacle is found."""
     from rlpf.laserscan import LaserScan
     from sim.closed_loop import clearance
 
@@ -862,13 +862,14 @@ def test_clearance_occupancy_and_swept_footprint(spec):
                          meta={"valid": True, "X_OV": np.zeros(3)})
 
     drum, pallet_face = [4.0, 1.0], [5.0, 0.0]
-    cells = np.zeros((0, 4))
+    cells = clearance.empty_occupancy()
     cells = clearance.add_scan(cells, scan([drum, pallet_face, [4.0, -1.0]], 0.0), X_VL)
     for t in (0.04, 0.08):  # the mixed pixel at (4, -1) only in the first scan
         cells = clearance.add_scan(cells, scan([drum, pallet_face], t), X_VL)
     X_OP = Pose2(5.0, 0.0, 0.0)
     pts = clearance.obstacle_points(cells, X_OP, (1.2, 0.8), np.zeros(2), 10.0)
-    assert len(pts) == 1 and np.allclose(pts[0], drum, atol=clearance.CELL)
+    # at the returns (their centroid; the cell's centre is 3.5 cm from the drum point)
+    assert len(pts) == 1 and np.allclose(pts[0], drum, atol=0.005)
     boxes = clearance.footprint_boxes(spec, 0.06)
     side = np.array([[4.0 - 1.0, 1.0 - 0.55, 0.0]])  # body edge 2 cm from the drum
     far = np.array([[4.0 - 1.0, 1.0 - 0.7, 0.0]])

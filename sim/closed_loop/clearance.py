@@ -2,7 +2,8 @@
 the check of a plan's swept footprint against it.
 
 Every scan's returns go into O through the odometry pose at the scan's time (X_OL = X_OV *
-X_VL) and are kept as occupied cells of ``CELL`` m (at most ``MAX_CELLS``, the newest kept):
+X_VL) and are kept as occupied cells of ``CELL`` m (at most ``MAX_CELLS``, the newest kept), each at
+its returns' centroid:
 what the laser saw beside the path stays known after it has left the laser's view. A cell is
 occupied once returns fell in it in ``MIN_HITS`` scans: a laser's mixed pixels (a beam
 grazing an edge returns a range between the edge and the background: seen here 1 m behind a
@@ -28,25 +29,39 @@ MEMORY = 4.0  # s a cell is kept after its last return: the odometry drifts (a g
 TARGET_PAD = 0.12  # m around the target's outline: its own returns, not an obstacle
 
 
+COLUMNS = 7  # of an occupancy row: cell indices x, y, scans with a return in it, time of the
+# last one, returns in it, and their sums of x and y in O (the centroid: a cell stands for its
+# returns' mean, not its centre, as PCL's VoxelGrid filter; the centre is up to 3.5 cm off)
+
+
+def empty_occupancy() -> np.ndarray:
+    """An occupancy without cells (0, COLUMNS)."""
+    return np.zeros((0, COLUMNS))
+
+
 def add_scan(cells: np.ndarray, scan, X_VL: Pose2) -> np.ndarray:
-    """The occupancy ``cells`` (k, 4: cell indices x, y, the number of scans with a return in
-    it, the time of the last one) with the returns of ``scan`` added and the cells older than
-    MEMORY dropped (a new array: the caller's state is not changed in place). Beyond
-    MAX_CELLS the cells seen least often are dropped."""
+    """The occupancy ``cells`` (k, COLUMNS) with the returns of ``scan`` added and the cells
+    older than MEMORY dropped (a new array: the caller's state is not changed in place).
+    Beyond MAX_CELLS the cells seen least often are dropped."""
     pts_L, _ = scan.points()
     if not len(pts_L) or "X_OV" not in scan.meta:
         return cells
     t = float(scan.stamp)
     cells = cells[cells[:, 3] > t - MEMORY] if len(cells) else cells
     X_OL = Pose2.from_array(scan.meta["X_OV"]) @ X_VL
-    new = _cell_rows(np.unique(_cell_keys(np.floor((X_OL @ pts_L) / CELL))))
-    new = np.c_[new, np.ones(len(new)), np.full(len(new), t)]
+    p_O = X_OL @ pts_L
+    keys, inv = np.unique(_cell_keys(np.floor(p_O / CELL)), return_inverse=True)
+    inv = inv.ravel()
+    new = np.c_[_cell_rows(keys), np.ones(len(keys)), np.full(len(keys), t),
+                np.bincount(inv), np.bincount(inv, weights=p_O[:, 0]),
+                np.bincount(inv, weights=p_O[:, 1])]
     both = np.concatenate([cells, new]) if len(cells) else new
     keys, inv = np.unique(_cell_keys(both[:, :2]), return_inverse=True)
     inv = inv.ravel()
     last = np.full(len(keys), -np.inf)
     np.maximum.at(last, inv, both[:, 3])
-    out = np.c_[_cell_rows(keys), np.bincount(inv, weights=both[:, 2]), last]
+    out = np.c_[_cell_rows(keys), np.bincount(inv, weights=both[:, 2]), last,
+                *(np.bincount(inv, weights=both[:, c]) for c in (4, 5, 6))]
     if len(out) > MAX_CELLS:
         out = out[np.argsort(-out[:, 2], kind="stable")[:MAX_CELLS]]
     return out
@@ -80,12 +95,13 @@ def footprint_boxes(spec: VehicleSpec, margin: float) -> list[tuple[str, np.ndar
 
 def obstacle_points(cells: np.ndarray, X_OP: Pose2, size: tuple[float, float],
                     centre: np.ndarray, radius: float, pad: float = TARGET_PAD) -> np.ndarray:
-    """Centres (n, 2, in O) of the occupied cells within ``radius`` of ``centre`` that are not
-    on the target pallet (length, width ``size`` m, entry face at X_OP; its outline grown by
-    ``pad`` m: the estimate's uncertainty)."""
+    """The returns' centroids (n, 2, in O) of the occupied cells within ``radius`` of
+    ``centre`` that are not on the target pallet (length, width ``size`` m, entry face at
+    X_OP; its outline grown by ``pad`` m: the estimate's uncertainty)."""
     if not len(cells):
         return np.zeros((0, 2))
-    p = (cells[cells[:, 2] >= MIN_HITS, :2] + 0.5) * CELL
+    occ = cells[cells[:, 2] >= MIN_HITS]
+    p = occ[:, 5:7] / occ[:, 4:5]
     p = p[np.hypot(*(p - centre).T) < radius]
     if not len(p):
         return p

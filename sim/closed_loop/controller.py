@@ -135,7 +135,7 @@ class ControllerState:
     stop_reason: str = ""  # Refusal of the current stop (the refusal if it does not clear)
     refusal: str = ""  # Refusal, once refused
     ambiguous: int = 0  # scans in a row with an ambiguous target (the filter's count)
-    occupancy: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    occupancy: np.ndarray = field(default_factory=clearance.empty_occupancy)
     # occupied cells of the laser's returns in O (clearance.add_scan)
     scan_stamp: float = -np.inf  # s, the last scan added
     blocked: str = ""  # what blocks the running plan ('' clear)
