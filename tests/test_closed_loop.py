@@ -209,6 +209,40 @@ def test_filter_fuses_nothing_the_targets_prior_gate_excludes():
     assert f.est.n_used == 1
 
 
+def test_a_confirmed_track_takes_camera_band_candidates_inside_its_gate():
+    """Bench row2 seed 111: within 1.2 m of the face the as-built target was only a candidate
+    of the camera band (PCP 86-89 %) and the track coasted until it was too uncertain to
+    enter. After track_confirm fused detections the track takes such a candidate inside its
+    gate (and the prior's) when no accepted detection is there; never before, never one
+    outside the gate (not even as a rejection), never with an accepted one in the gate."""
+    true = np.array([4.0, 0.1, 0.05])
+    R = np.diag([0.004 ** 2, 0.004 ** 2, np.radians(0.3) ** 2])
+    cfg = FilterConfig()
+    f = PalletPoseFilter(Pose2(*true), cfg, prior_sd=(0.1, np.radians(3.0)))
+    near = (true + np.array([0.002, -0.001, 0.001]), R, 0.87)
+    f.step([], 0.0, unconfirmed=[near])  # a fresh track: not taken
+    assert f.est.n_used == 0
+    for k in range(cfg.track_confirm):
+        f.step([(true, R, 1.0)], 0.1 * (k + 1))
+    assert f.est.n_used == cfg.track_confirm
+    f.predict(0.5, 1.5, np.array([2.0, 0.0]))  # coasting: the sd grows
+    sd0 = f.est.sd_lateral()
+    f.step([], 2.0, unconfirmed=[near])
+    assert f.est.n_used == cfg.track_confirm + 1 and f.est.n_track_confirmed == 1
+    assert f.est.sd_lateral() < sd0
+    far = (true + np.array([0.0, 0.3, 0.0]), R, 0.88)  # a block off: outside the gate
+    rejected = f.est.n_rejected
+    f.step([], 2.1, unconfirmed=[far])
+    assert f.est.n_used == cfg.track_confirm + 1 and f.est.n_rejected == rejected
+    f.step([(true, R, 1.0)], 2.2, unconfirmed=[far, near])  # an accepted one in the gate
+    assert f.est.n_track_confirmed == 1 and f.est.n_used == cfg.track_confirm + 2
+    off = PalletPoseFilter(Pose2(*true), FilterConfig(track_confirm=0), prior_sd=(0.1, 0.05))
+    for k in range(12):
+        off.step([(true, R, 1.0)], 0.1 * k)
+    off.step([], 2.0, unconfirmed=[near])
+    assert off.est.n_used == 12 and off.est.n_track_confirmed == 0
+
+
 def test_filter_follows_the_odometry_yaw_drift():
     """With a gyro bias the pallet turns about the truck in O; the filter's drift-rate state
     finds the rate and its yaw estimate does not lag behind the drift (as it does without)."""
@@ -665,6 +699,34 @@ def test_backoff_reverses_along_the_pocket_axis_until_reachable(spec, params):
     assert st.gave_up and st.phase == "refused" and "giving up" in st.cause()
     assert st.refusal == "no_safe_approach"
     assert ctl.GetOutputPort("command").Eval(ctx)[1] <= 0.0  # braking, held
+
+
+def test_no_backoff_without_time_for_another_try(spec, params):
+    """A back-off is not started with less than retry_time_min of the run's timeout left
+    (bench seeds 111 and 235 ended 'neither docked nor refused' in a fourth try): the
+    controller refuses with the stop's reason instead."""
+    cfg = ControllerConfig(timeout=30.0, retry_time_min=20.0)
+    planner = FlakyPlanner(spec, params, cfg)
+    planner.fail = True
+    ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+    X_OP = np.array([spec.forks.tip_x + 0.15, 0.0, 0.0])
+    ctl.GetInputPort("pallet_estimate").FixValue(
+        ctx, PalletEstimate(X_OP, np.diag([0.001 ** 2] * 3), stamp=0.0))
+    _set_status(ctl, ctx, phase="stop", must_backoff=True, stop_reason="obstacle_in_path")
+    ctx.SetTime(10.5)  # 19.5 s left
+    sim = Simulator(ctl, ctx)
+    sim.AdvanceTo(10.61)
+    st = _status(ctl, ctx)
+    assert st.phase == "refused" and st.refusal == "obstacle_in_path" and st.retries == 0
+    assert "s left of the 30 s run" in st.cause()
+    ok, ok_ctx = _controller_ctx(spec, params, planner, cfg)
+    ok.GetInputPort("pallet_estimate").FixValue(
+        ok_ctx, PalletEstimate(X_OP, np.diag([0.001 ** 2] * 3), stamp=0.0))
+    _set_status(ok, ok_ctx, phase="stop", must_backoff=True, stop_reason="obstacle_in_path")
+    ok_ctx.SetTime(9.5)  # 20.5 s left: it backs off
+    sim = Simulator(ok, ok_ctx)
+    sim.AdvanceTo(9.61)
+    assert _status(ok, ok_ctx).phase == "backoff"
 
 
 # ---------------------------------------------------------------------------------- outcome

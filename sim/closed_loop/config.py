@@ -127,6 +127,8 @@ class ControllerConfig:
     backoff_k_head: float = 4.0  # 1/m, heading gain
     backoff_speed: float = 0.25  # m/s
     max_backoffs: int = 3  # back-offs before the controller refuses (no safe approach)
+    retry_time_min: float = 20.0  # s of the run's timeout left to start a back-off (a back-off,
+    # an approach and an insertion took 15-25 s in bench trials); else refuse (the stop's why)
     refuse_after: float = 12.0  # s stopped at rest without a way on: refuse (the stop's why)
     ambiguous_stop: int = 5  # scans in a row with two detections equally likely the target
     acquire_timeout: float = 5.0  # s at rest to choose "the nearest pallet" as the target
@@ -214,6 +216,9 @@ class FilterConfig:
     # on detections inside the target's prior gate: never on a neighbour)
     ambiguity_ratio: float = 4.0  # a detection is the target only when the next one in the
     # gate is this many times farther (Mahalanobis d^2); else the scan is ambiguous
+    track_confirm: int = 10  # fused detections after which the track takes a candidate of the
+    # laser's camera band (PCP 80-90 %) inside its gate when no accepted detection is there
+    # (pose_filter.PalletPoseFilter._track_confirmed); 0: never
 
     drift_rate_sd: float = 0.005  # rad/s, prior sd of the odometry's yaw drift rate (gyro
     # bias), estimated as a 4th state: in O the pallet turns about the truck at that rate

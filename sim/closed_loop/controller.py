@@ -643,9 +643,19 @@ class DockingController(LeafSystem):
             res.plan = None
 
     def _start_backoff(self, s: ControllerState, z: np.ndarray, t: float, why: str) -> None:
-        if s.retries >= self.cfg.max_backoffs:
-            self._refuse(s, t, Refusal(s.stop_reason or Refusal.NO_SAFE_APPROACH),
-                         f"giving up after {s.retries} back-offs ({why})")
+        """Back off to try again, unless ``max_backoffs`` were driven or less than
+        ``retry_time_min`` of the run's ``timeout`` is left (a back-off, an approach and an
+        insertion would not fit: the run would end in a timeout, neither docked nor refused);
+        then refuse with the stop's reason."""
+        cfg = self.cfg
+        why_stop = Refusal(s.stop_reason or Refusal.NO_SAFE_APPROACH)
+        if s.retries >= cfg.max_backoffs:
+            self._refuse(s, t, why_stop, f"giving up after {s.retries} back-offs ({why})")
+            return
+        if cfg.timeout - t < cfg.retry_time_min:
+            self._refuse(s, t, why_stop, f"giving up: {cfg.timeout - t:.0f} s left of the "
+                                         f"{cfg.timeout:.0f} s run, less than another try "
+                                         f"takes ({cfg.retry_time_min:.0f} s; {why})")
             return
         s.retries += 1
         s.backoff_from = z[[X, Y]].copy()

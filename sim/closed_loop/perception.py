@@ -15,14 +15,17 @@ from pydrake.systems.framework import LeafSystem
 
 from models.frames import Pose2
 from models.scanner import ScannerSpec
-from rlpf.finder import PalletFinder
+from rlpf.finder import CandidateStatus, PalletFinder
 from rlpf.laserscan import LaserScan
 
 
 @dataclass
 class PerceptionOutput:
     """Detections of one scan, accepted and coarse (rlpf.finder): (X_OP as (3,), covariance
-    (3, 3) in O, pcp) per pallet."""
+    (3, 3) in O, pcp) per pallet; ``unconfirmed`` the same of the candidates the laser left
+    to a camera that none confirmed (AMBIGUOUS: PCP 80-90 %, few points behind the face,
+    grazed boards, an overlapping rival; not those whose pose is in doubt): a confirmed track
+    may take one."""
 
     stamp: float = -np.inf  # s, the scan's time
     detections: list = field(default_factory=list)
@@ -30,6 +33,7 @@ class PerceptionOutput:
     n_candidates: int = 0
     time_ms: float = 0.0
     camera_used: bool = False
+    unconfirmed: list = field(default_factory=list)
 
 
 def to_odometry_frame(X_OV: Pose2, X_VL: Pose2, X_LP: Pose2,
@@ -82,16 +86,21 @@ class PerceptionSystem(LeafSystem):
         else:
             res = self.finder.find(scan)
         X_OV = Pose2.from_array(scan.meta["X_OV"])
-        dets = []
         found = res.detections + res.coarse  # coarse: a pallet with its (larger) covariance;
         # the filter weighs it, the controller enters only once the estimate is precise enough
-        for d in found:
-            X_OP, cov = to_odometry_frame(X_OV, self.X_VL, d.X_LP, d.covariance)
-            r = d.distance
-            cov = cov + np.diag([(self.range_sd[0] * r) ** 2] * 2 + [(self.range_sd[1] * r) ** 2])
-            dets.append((X_OP.to_array(), cov, float(d.pcp)))
+        dets = [self._in_odometry(X_OV, d.X_LP, d.covariance, d.pcp) for d in found]
+        band = [self._in_odometry(X_OV, c.X_LP, c.covariance, c.pcp) for c in res.candidates
+                if c.status is CandidateStatus.AMBIGUOUS and not c.pose_doubt
+                and c.X_LP is not None and c.covariance is not None]
         ms = 1e3 * (time.perf_counter() - t0)
         self.times_ms.append(ms)
         out = PerceptionOutput(scan.stamp, dets, [d.X_LP for d in found],
-                               len(res.candidates), ms, image is not None)
+                               len(res.candidates), ms, image is not None, band)
         state.get_mutable_abstract_state(int(self._state)).set_value(out)
+
+    def _in_odometry(self, X_OV: Pose2, X_LP: Pose2, cov_L, pcp: float) -> tuple:
+        """(X_OP (3,), covariance in O with the range-proportional sd added, pcp)."""
+        X_OP, cov = to_odometry_frame(X_OV, self.X_VL, X_LP, cov_L)
+        r = float(np.hypot(X_LP.x, X_LP.y))
+        cov = cov + np.diag([(self.range_sd[0] * r) ** 2] * 2 + [(self.range_sd[1] * r) ** 2])
+        return X_OP.to_array(), cov, float(pcp)

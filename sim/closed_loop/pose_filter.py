@@ -53,6 +53,8 @@ class PalletEstimate:
     reinits: int = 0
     acquired: bool = True  # False while a target named "the nearest pallet" is not yet
     # chosen (mean and cov are then meaningless)
+    n_track_confirmed: int = 0  # of n_used: candidates of the laser's camera band (PCP 80-90 %)
+    # fused because the confirmed track's gate holds them (FilterConfig.track_confirm)
 
     @property
     def X_OP(self) -> Pose2:
@@ -77,7 +79,7 @@ class PalletEstimate:
         return PalletEstimate(self.mean.copy(), self.cov.copy(), self.stamp, self.n_used,
                               self.n_rejected, self.last_d2, list(self.history),
                               self.ambiguous_in_row, self.n_ambiguous, self.reinits,
-                              self.acquired)
+                              self.acquired, self.n_track_confirmed)
 
 
 class PalletPoseFilter:
@@ -217,25 +219,50 @@ class PalletPoseFilter:
                 return
         self.seen.append((z, R, 1))
 
-    def step(self, detections: list, t: float, p_OV: np.ndarray | None = None) -> None:
+    def step(self, detections: list, t: float, p_OV: np.ndarray | None = None,
+             unconfirmed: list = ()) -> None:
         """Associate one scan's detections and fuse the target's (see the module); while the
-        nearest pallet is being acquired (the truck at ``p_OV``), :meth:`acquire`."""
-        if not detections:
-            return
+        nearest pallet is being acquired (the truck at ``p_OV``), :meth:`acquire`.
+        ``unconfirmed``: the scan's candidates in the laser's camera band (PCP 80-90 %, no
+        camera's word), which only a confirmed track may take (:meth:`_track_confirmed`)."""
         if not self.est.acquired:
-            if p_OV is not None:
+            if detections and p_OV is not None:
                 self.acquire(detections, np.asarray(p_OV, dtype=float), t)
             return
-        k, ambiguous = self.associate(detections)
+        held = self._track_confirmed(detections, unconfirmed)
+        pool = [*detections, *held]
+        if not pool:
+            return
+        k, ambiguous = self.associate(pool)
         if self.acquired_from is not None:
-            ambiguous = self._rival(detections, k) or ambiguous
+            ambiguous = self._rival(pool, k) or ambiguous
         e = self.est
         if ambiguous:
             e.ambiguous_in_row += 1
             e.n_ambiguous += 1
             return
         e.ambiguous_in_row = 0
-        self.update(detections[k][0], detections[k][1], t)
+        if self.update(pool[k][0], pool[k][1], t) and k >= len(detections):
+            e.n_track_confirmed += 1
+
+    def _track_confirmed(self, detections: list, unconfirmed: list) -> list:
+        """The unconfirmed candidates a confirmed track takes in this scan: none of the
+        accepted detections is inside the track's gate, the track has fused at least
+        ``track_confirm`` detections, and the candidate lies inside both the track's gate and
+        the target's prior gate. The laser alone leaves a pallet seen at PCP 80-90 % to the
+        camera (the paper's rule against phantoms); a candidate at the pose a track of
+        accepted detections holds is that pallet (M-of-N confirmation: bench row2 seed 111,
+        an as-built EPAL within 1.2 m of the face at PCP 86-89 % in every scan, the track's
+        lateral sd grew 4 -> 15 mm and the truck stopped, three times). Such a candidate never
+        starts or re-starts a track and is never counted as a rejection."""
+        gate, e = self.cfg.gate_chi2, self.est
+        if not unconfirmed or self.cfg.track_confirm <= 0 or \
+                e.n_used < self.cfg.track_confirm:
+            return []
+        if any(self.mahalanobis2(z, R) < gate for z, R, *_ in detections):
+            return []
+        return [d for d in unconfirmed if self.mahalanobis2(d[0], d[1]) < gate
+                and self.prior_d2(d[0], d[1]) < gate]
 
     def _rival(self, detections: list, k: int | None) -> bool:
         """For an acquired "nearest pallet": a detection (not the target's ``k``, outside the
@@ -352,7 +379,8 @@ class PalletFilterSystem(LeafSystem):
         e = self.filter_of(context).est
         out.set_value(PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used,
                                      e.n_rejected, e.last_d2, e.history, e.ambiguous_in_row,
-                                     e.n_ambiguous, e.reinits, e.acquired))
+                                     e.n_ambiguous, e.reinits, e.acquired,
+                                     e.n_track_confirmed))
 
     def _update(self, context, state) -> None:
         z = self._z_port.Eval(context)
@@ -367,6 +395,6 @@ class PalletFilterSystem(LeafSystem):
         if det.stamp > last["stamp"]:
             last["stamp"] = det.stamp
             tip = p + self.tip_x * np.array([np.cos(z[PSI]), np.sin(z[PSI])])
-            filt.step(det.detections, det.stamp, tip)
+            filt.step(det.detections, det.stamp, tip, det.unconfirmed)
         state.get_mutable_abstract_state(int(self._filter)).set_value(filt)
         state.get_mutable_abstract_state(int(self._last)).set_value(last)
