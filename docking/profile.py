@@ -22,7 +22,7 @@ import numpy as np
 
 from docking.dynamics import DELTA, FX, PSI, VDCMD, VDELTA, U, VehicleParams, X, Y
 from docking.ocp import DockingPlan, plan_summary
-from models.errors import OutputExistsError, RlpfDockError
+from models.errors import OutputError, OutputExistsError, RlpfDockError
 from models.vehicle import VehicleSpec
 
 COLUMNS = (("t", "s"), ("delta", "rad"), ("v_delta", "rad/s"), ("v_delta_cmd", "rad/s"),
@@ -55,7 +55,17 @@ def sidecar_path(csv_path: str | Path) -> Path:
 
 
 def check_writable(paths: list[Path], force: bool) -> None:
-    """Refuse to overwrite existing files unless ``force``."""
+    """Refuse to overwrite existing files unless ``force``, and two outputs of one command
+    that are the same file (``--out plan.json``: the CSV and its sidecar, which is the CSV's
+    name with .json, would overwrite each other, whatever ``force``)."""
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            raise OutputError(f"{p}: two outputs of this command would be the same file "
+                              f"({seen[key]} and {p}; a profile's sidecar is its name with "
+                              f".json): choose another name")
+        seen[key] = Path(p)
     for p in paths:
         if p.exists() and not force:
             raise OutputExistsError(f"{p} exists; use --force to overwrite")

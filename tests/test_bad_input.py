@@ -172,6 +172,22 @@ def test_cli_bench_refuses_to_overwrite_its_outputs(tmp_path):
     assert partial.read_text() == "mine" and not out.exists()
 
 
+def test_cli_plan_refuses_a_profile_whose_sidecar_is_itself(tmp_path, capsys):
+    """``plan --out x.json``: the sidecar (the name with .json) was the CSV itself and
+    overwrote it silently; two outputs of one command that are one file are refused, with
+    --force too, before the solve, and nothing is written."""
+    from sim.cli import main
+
+    out = tmp_path / "x.json"
+    for extra in ([], ["--force"]):
+        assert main(["plan", "--pallet", "5,-0.5,0.1", "--out", str(out), *extra]) == 2
+        assert "would be the same file" in capsys.readouterr().err
+        assert not out.exists()
+    png = tmp_path / "p.csv"
+    assert main(["plan", "--pallet", "5,-0.5,0.1", "--out", str(png), "--png", str(png)]) == 2
+    assert not png.exists()
+
+
 def test_every_error_is_an_rlpf_dock_error():
     for cls in (InvalidImageError, InvalidScanError, ModelError, OutputError,
                 OutputExistsError):
