@@ -61,9 +61,10 @@ def test_the_log_holds_the_run(recorded, capsys):
     assert all(m.header.frame_id == "laser" for _, m in scans)
     plans = messages(log, "/rlpf/plan")
     assert len(plans) >= 1 and all(len(m.poses) == 60 for _, m in plans)
-    # every detection the perception made (those the filter used among them)
+    # every detection the perception made (those the filter used among them, but for the
+    # camera-band candidates a confirmed track took: they are not detections)
     dets = messages(log, "/rlpf/detections")
-    assert len(dets) >= summary["detections_used"]
+    assert len(dets) >= summary["detections_used"] - summary["detections_track_confirmed"]
     assert all(m.header.frame_id == "odom" for _, m in dets)
     # the recorded scans through detect: one line per scan, with the scan's stamp
     assert main(["detect", str(log), "--topic", "/scan"]) == 0

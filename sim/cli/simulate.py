@@ -285,8 +285,9 @@ def print_summary(s: dict, out=None) -> None:
          f"(period {s['replan_period_ms']:.0f} ms)" if mc["n"] else ""))
     p(f"  plans at standstill after the first: {pl['at_rest']} ({pl['at_rest_failed']} "
       f"failed); back-offs {s['backoffs']}")
-    p(f"  scans {s['scans']}, detections used {s['detections_used']}, gated out "
-      f"{s['detections_rejected']}, ambiguous scans {s['scans_ambiguous']}")
+    p(f"  scans {s['scans']}, detections used {s['detections_used']} "
+      f"({s['detections_track_confirmed']} camera-band ones by the confirmed track), gated "
+      f"out {s['detections_rejected']}, ambiguous scans {s['scans_ambiguous']}")
     if s["contact"]:
         c = s["contact"]
         p(f"  contact: {c['part']} with {c['object']} at {c['time']:.2f} s")

@@ -346,6 +346,7 @@ def _stats(loop: ClosedLoop, st: ControllerState, est, t, states, t_now, done_at
         "plans": plan_stats(st.results),
         "replan_period_ms": 1e3 * ctl.replan_period,
         "scans": loop.laser.count, "detections_used": est.n_used,
+        "detections_track_confirmed": est.n_track_confirmed,  # of those: camera-band ones
         "detections_rejected": est.n_rejected, "scans_ambiguous": est.n_ambiguous,
         "track_restarts": est.reinits,
         "pallet_sd_lateral_mm": _num(1e3 * st.sd_lat), "final_phase": str(st.phase),
