@@ -18,8 +18,10 @@ from scipy.optimize import least_squares
 from models.frames import Pose2
 from models.pallet import PalletModel, rectangles_to_segments
 from models.pallet_family import BANK_STEPS, SEARCHED, FamilyFace
+from rlpf import kernels
 from rlpf.fit import robust_cost, robust_costs_grid
 from rlpf.geometry import (
+    _f64,
     beam_spacing,
     model_segments_P,
     predicted_ranges,
@@ -33,6 +35,8 @@ SEARCH_SWEEPS = 2  # coordinate-search sweeps over the searched parameters
 # +-0.5 deg as well was tried: 2 fewer accepted, no fewer outliers, 3x the cost (S300, as-built)
 SHIFT_GRID = tuple((dy, 0.0) for dy in (0.0, -0.015, 0.015, -0.03, 0.03))
 COMPASS_FRACTIONS = (0.5, 0.25)  # compass steps after the bank, in bank steps
+_SHIFTS = np.array(SHIFT_GRID, dtype=float)  # (K, 2) for the compiled search
+_NO_SHIFT = np.zeros((1, 2))
 SEGMENT_CACHE = 20000  # designs whose block outlines are kept (the bank has 5^5 = 3125)
 AFFINE_TOLERANCE = 1e-9  # m, the affine outline map against the direct construction
 Design = tuple[tuple[str, float], ...]  # sorted (parameter, value) pairs; () = the nominal
@@ -120,9 +124,14 @@ class DesignSpace:
 
     @staticmethod
     def _affine_segments(aff, designs: list[dict[str, float]]) -> np.ndarray:
+        """b + sum_j (p_j - p0_j) A[:, j], summed in the order of ``SEARCHED`` (the compiled
+        ``kernels._affine_outline`` sums alike, so both give the same bits)."""
         p0, b, A = aff
         P = np.array([[d.get(k, p0[j]) for j, k in enumerate(SEARCHED)] for d in designs])
-        return (b.ravel()[None, :] + (P - p0) @ A.T).reshape(len(designs), *b.shape)
+        out = np.repeat(b.reshape(1, -1), len(designs), axis=0)
+        for j in range(len(p0)):
+            out = out + (P[:, j:j + 1] - p0[j]) * A[None, :, j]
+        return out.reshape(len(designs), *b.shape)
 
     def first_looks(self) -> list[Design]:
         """Designs tried at a template pose before any fit: the nominal and the extremes."""
@@ -172,6 +181,14 @@ class DesignSpace:
         a, r = angles[idx], np.where(np.isnan(ranges[idx]), np.inf, ranges[idx])
         cur = dict(design) or {k: self.family.family.ranges[k].nominal for k in SEARCHED}
         best = robust_cost(X_LP.to_array(), self.segments(_key(cur)), a, r, scale)
+        if kernels.ENABLED and self._affine() is not None and set(cur) == set(SEARCHED):
+            return self._estimate_compiled(cur, X_LP, best, _f64(a), _f64(r), scale)
+        return self._estimate_reference(cur, X_LP, best, a, r, scale)
+
+    def _estimate_reference(self, cur: dict, X_LP: Pose2, best: float, a: np.ndarray,
+                            r: np.ndarray, scale: float) -> tuple[Design, float, Pose2]:
+        """``estimate``'s search after its first cost (``best``), one batched cast per
+        parameter (``_best_of``): the reference of ``_estimate_compiled``."""
         values = self.family.bank_values()
         X = X_LP
         for _ in range(SEARCH_SWEEPS):
@@ -194,6 +211,40 @@ class DesignSpace:
                 cur, X, best, _ = self._best_of(trials, cur, X, best, a, r, scale,
                                                 ((0.0, 0.0),))
         return _key(cur), best, X
+
+    def _estimate_compiled(self, cur: dict, X_LP: Pose2, best: float, a: np.ndarray,
+                           r: np.ndarray, scale: float) -> tuple[Design, float, Pose2]:
+        """``estimate``'s search after its first cost, each pass over the parameters one
+        compiled call (``kernels.design_pass``): the same trials in the same order, the same
+        costs and ties."""
+        aff = self._affine()
+        p = np.array([cur[k] for k in SEARCHED], dtype=float)
+        pose = X_LP.to_array()
+        values = self.family.bank_values()
+        width = max(len(v) for v in values.values())
+        for _ in range(SEARCH_SWEEPS):
+            trials = np.full((len(SEARCHED), width), np.nan)
+            for j, k in enumerate(SEARCHED):
+                vs = [v for v in values[k] if v != p[j]]
+                trials[j, :len(vs)] = vs
+            best, changed = kernels.design_pass(aff, aff[1].shape, p, trials, True, pose,
+                                                _SHIFTS, a, r, scale, best)
+            if not changed:
+                break
+        rg = self.family.family.ranges
+        for frac in COMPASS_FRACTIONS:
+            trials = np.full((len(SEARCHED), 2), np.nan)
+            for j, k in enumerate(SEARCHED):
+                step = frac * (rg[k].hi - rg[k].lo) / (BANK_STEPS - 1)
+                c = float(p[j])
+                vs = sorted({round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
+                             for v in (c - step, c + step)} - {c})
+                trials[j, :len(vs)] = vs
+            best, _ = kernels.design_pass(aff, aff[1].shape, p, trials, False, pose,
+                                          _NO_SHIFT, a, r, scale, best)
+        design = _key({k: float(v) for k, v in zip(SEARCHED, p, strict=True)})
+        X = X_LP if np.array_equal(pose, X_LP.to_array()) else Pose2(*map(float, pose))
+        return design, best, X
 
     def _best_of(self, trials: list[dict], cur: dict, X: Pose2, best: float, a, r, scale,
                  shifts: tuple[tuple[float, float], ...]) -> tuple[dict, Pose2, float, bool]:

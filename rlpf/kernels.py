@@ -36,26 +36,79 @@ def _ranges(segs, x, y, yaw, angles, r_out, hit_out):
     c, s = np.cos(yaw), np.sin(yaw)
     ox = -(c * x + s * y)
     oy = s * x - c * y
-    m = segs.shape[0]
+    front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
+                     np.empty(segs.shape[0]))
+    nf, mx, my, cull = _cast_setup(segs, ox, oy, front, lo, hi)
     for i in range(angles.shape[0]):
         th = angles[i] - yaw
-        dx, dy = np.cos(th), np.sin(th)
-        best, bj = np.inf, -1
-        for j in range(m):
-            ax0, ay0 = segs[j, 0, 0], segs[j, 0, 1]
-            ex, ey = segs[j, 1, 0] - ax0, segs[j, 1, 1] - ay0
-            ax, ay = ax0 - ox, ay0 - oy
-            if not (ey * ax - ex * ay < 0.0):  # back face
-                continue
-            den = dx * ey - dy * ex
-            if abs(den) < PARALLEL_EPS:
-                continue
-            t = (ax * ey - ay * ex) / den
-            u = (ax * dy - ay * dx) / den
-            if u >= 0.0 and u <= 1.0 and t > MIN_RANGE and t < best:
-                best, bj = t, j
-        r_out[i] = best
-        hit_out[i] = bj
+        r_out[i], hit_out[i] = _first_hit_culled(segs, ox, oy, np.cos(th), np.sin(th), front,
+                                                 lo, hi, nf, mx, my, cull)
+
+
+CULL_DOT = 0.2  # cos of the largest bearing (~78 deg) off the pallet's mid direction culled
+CULL_MARGIN = 1e-7  # widening of each edge's interval (tan of the bearing, >= rad)
+
+
+@_jit
+def _cast_setup(segs, ox, oy, front, lo, hi):
+    """Per pose: the edges that face the laser at (ox, oy) in P (the back-face test, which
+    does not depend on the beam), in order, into front[:nf], and the interval of
+    bearings each spans, as tan of the bearing off the mid direction (mx, my) of the edges'
+    starts (monotone within +-90 deg), widened by CULL_MARGIN, into lo, hi. A beam outside an
+    edge's interval cannot hit it. cull is False (no interval is used) when an edge end lies
+    more than ~78 deg off (mx, my) or at the laser. Returns (nf, mx, my, cull)."""
+    sx, sy = 0.0, 0.0
+    for j in range(segs.shape[0]):
+        sx += segs[j, 0, 0] - ox
+        sy += segs[j, 0, 1] - oy
+    norm = np.hypot(sx, sy)
+    cull = norm > 1e-9
+    mx, my = (sx / norm, sy / norm) if cull else (1.0, 0.0)
+    nf = 0
+    for j in range(segs.shape[0]):
+        ax0, ay0 = segs[j, 0, 0], segs[j, 0, 1]
+        ex, ey = segs[j, 1, 0] - ax0, segs[j, 1, 1] - ay0
+        ax, ay = ax0 - ox, ay0 - oy
+        if not (ey * ax - ex * ay < 0.0):  # back face
+            continue
+        bx, by = segs[j, 1, 0] - ox, segs[j, 1, 1] - oy
+        da, db = mx * ax + my * ay, mx * bx + my * by
+        if not (da > CULL_DOT * np.hypot(ax, ay) and db > CULL_DOT * np.hypot(bx, by)
+                and da > 1e-9 and db > 1e-9):
+            cull = False
+        else:
+            qa, qb = (mx * ay - my * ax) / da, (mx * by - my * bx) / db
+            lo[nf], hi[nf] = min(qa, qb) - CULL_MARGIN, max(qa, qb) + CULL_MARGIN
+        front[nf] = j
+        nf += 1
+    return nf, mx, my, cull
+
+
+@_jit
+def _first_hit_culled(segs, ox, oy, dx, dy, front, lo, hi, nf, mx, my, cull):
+    """Range (m, inf for none) and segment (-1) of the first hit of the beam from (ox, oy)
+    along the unit (dx, dy), both in P: the edges ``_cast_setup`` kept, in order, skipping
+    those whose bearing interval the beam lies outside (it cannot hit them), so the same
+    answer as testing every edge."""
+    dd = mx * dx + my * dy
+    use = cull and dd > CULL_DOT
+    q = (mx * dy - my * dx) / dd if use else 0.0
+    best, bj = np.inf, -1
+    for f in range(nf):
+        if use and not (q >= lo[f] and q <= hi[f]):
+            continue
+        j = front[f]
+        ax0, ay0 = segs[j, 0, 0], segs[j, 0, 1]
+        ex, ey = segs[j, 1, 0] - ax0, segs[j, 1, 1] - ay0
+        ax, ay = ax0 - ox, ay0 - oy
+        den = dx * ey - dy * ex
+        if abs(den) < PARALLEL_EPS:
+            continue
+        t = (ax * ey - ay * ex) / den
+        u = (ax * dy - ay * dx) / den
+        if u >= 0.0 and u <= 1.0 and t > MIN_RANGE and t < best:
+            best, bj = t, j
+    return best, bj
 
 
 @_jit
@@ -93,6 +146,89 @@ def _costs_grid(segs, poses, angles, ranges, s, out):
         for k in range(poses.shape[0]):
             _ranges(segs[d], poses[k, 0], poses[k, 1], poses[k, 2], angles, rh, hit)
             out[d, k] = _robust(ranges, rh, s)
+
+
+@_jit
+def _bounded_cost(segs, x, y, yaw, angles, meas, s, bound):
+    """``_robust`` of the cast at pose (x, y, yaw), the same sum in the same order, or inf as
+    soon as the running mean reaches ``bound`` (the terms are >= 0, so it cannot end below)."""
+    c, sn = np.cos(yaw), np.sin(yaw)
+    ox, oy = -(c * x + sn * y), sn * x - c * y
+    n = angles.shape[0]
+    if n == 0:
+        return np.nan
+    front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
+                     np.empty(segs.shape[0]))
+    nf, mx, my, cull = _cast_setup(segs, ox, oy, front, lo, hi)
+    acc = 0.0
+    for i in range(n):
+        th = angles[i] - yaw
+        rh, _ = _first_hit_culled(segs, ox, oy, np.cos(th), np.sin(th), front, lo, hi, nf,
+                                  mx, my, cull)
+        if not np.isfinite(rh):
+            acc += 1.0
+        else:
+            e = abs(meas[i] - rh)
+            if not (e < 10.0 * s):  # also inf and NaN
+                e = 10.0 * s
+            acc += 1.0 - np.exp(-0.5 * (e / s) ** 2)
+        if acc / n >= bound:
+            return np.inf
+    return acc / n
+
+
+@_jit
+def _affine_outline(p0, b, A, p, out):
+    """Block outlines of the design p (searched parameters) by the affine map:
+    out = b + sum_j (p_j - p0_j) A[:, j], summed in the order of j (``DesignSpace``)."""
+    for i in range(b.shape[0]):
+        v = b[i]
+        for j in range(p.shape[0]):
+            v = v + (p[j] - p0[j]) * A[i, j]
+        out[i] = v
+
+
+@_jit
+def _design_pass(p0, b, A, shape, cur, trials, with_cur, pose, shifts, angles, meas, s,
+                 best):
+    """One pass of ``rlpf.design.DesignSpace.estimate``'s coordinate search over the searched
+    parameters k in order: the trial designs (cur if ``with_cur``, then cur with p_k =
+    trials[k, t] for each non-NaN entry) at the pose shifted along the face by each of
+    ``shifts`` (m, rad); the first of the lowest costs is taken if it is below best - 1e-9.
+    ``cur`` (design) and ``pose`` (x, y, yaw) are updated in place; returns (best, changed)."""
+    flat = np.empty(b.shape[0])
+    segs = flat.reshape(shape)
+    p = np.empty(cur.shape[0])
+    K = shifts.shape[0]
+    poses = np.empty((K, 3))
+    changed = False
+    for k in range(cur.shape[0]):
+        c, sn = np.cos(pose[2]), np.sin(pose[2])
+        for q in range(K):  # X @ Pose2(0, dy, dyaw), as models.frames.Pose2 computes it
+            poses[q, 0] = -sn * shifts[q, 0] + pose[0]
+            poses[q, 1] = c * shifts[q, 0] + pose[1]
+            poses[q, 2] = _wrap(pose[2] + shifts[q, 1])
+        thr = best - 1e-9
+        low, arg_v, arg_q = np.inf, np.nan, -1
+        for t in range(-1, trials.shape[1]):
+            if t < 0 and not with_cur:
+                continue
+            v = cur[k] if t < 0 else trials[k, t]
+            if np.isnan(v):
+                continue
+            p[:] = cur
+            p[k] = v
+            _affine_outline(p0, b, A, p, flat)
+            for q in range(K):
+                f = _bounded_cost(segs, poses[q, 0], poses[q, 1], poses[q, 2], angles, meas,
+                                  s, min(low, thr))
+                if f < low:
+                    low, arg_v, arg_q = f, v, q
+        if arg_q >= 0 and low < thr:
+            cur[k] = arg_v
+            pose[:] = poses[arg_q]
+            best, changed = low, True
+    return best, changed
 
 
 @_jit
@@ -293,6 +429,17 @@ def robust_costs_grid(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
     out = np.empty((segs.shape[0], len(poses)))
     _costs_grid(segs, np.ascontiguousarray(poses, dtype=float), angles, meas, float(s), out)
     return out
+
+
+def design_pass(aff: tuple, shape: tuple, cur: np.ndarray, trials: np.ndarray,
+                with_cur: bool, pose: np.ndarray, shifts: np.ndarray, angles: np.ndarray,
+                meas: np.ndarray, s: float, best: float) -> tuple[float, bool]:
+    """Compiled pass of the design coordinate search (``_design_pass``); ``aff`` = (p0, b, A)
+    of ``DesignSpace._affine``; ``cur`` and ``pose`` are updated in place."""
+    p0, b, A = aff
+    f, changed = _design_pass(p0, b.ravel(), A, shape, cur, trials, with_cur, pose, shifts,
+                              angles, meas, float(s), float(best))
+    return float(f), bool(changed)
 
 
 @contextlib.contextmanager

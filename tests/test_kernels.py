@@ -103,3 +103,39 @@ def test_compiled_refine_equals_numpy(seed):
         ref.n_inliers, ref.n_beams, ref.evaluations)
     np.testing.assert_allclose(fast.covariance, ref.covariance, rtol=1e-7, atol=1e-14)
     assert abs(fast.X_LP.x - X.x) < 0.02 and abs(fast.X_LP.yaw - X.yaw) < np.radians(1.0)
+
+
+@pytest.mark.parametrize("X", [Pose2(0.35, 0.0, 0.0), Pose2(0.5, 0.9, 1.2),
+                               Pose2(2.0, -0.5, np.pi - 0.1), Pose2(-1.5, 0.2, 0.3)])
+def test_culled_cast_equals_numpy_near_and_wide(X):
+    """The compiled cast skips edges whose bearing interval a beam lies outside
+    (``kernels._cast_setup``); near the laser, off to the side and behind it (where it culls
+    nothing or only some beams) it gives the numpy reference's ranges and hits over the whole
+    circle of beams."""
+    a = np.linspace(-np.pi, np.pi, 3601)
+    r1, h1 = predicted_ranges(SPACE.segments(()), X, a)
+    r2, h2 = predicted_ranges_numpy(SPACE.segments(()), X, a)
+    assert np.array_equal(r1, r2) and np.array_equal(h1, h2) and np.isfinite(r1).sum() > 20
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_design_search_equals_reference(seed):
+    """The compiled coordinate search of the design (``_estimate_compiled``: one call per pass
+    over the parameters, costs abandoned once they cannot win) returns the reference's design,
+    cost and pose exactly (the reference's batched costs are the compiled ones too)."""
+    rng = np.random.default_rng(300 + seed)
+    rg = SPACE.family.family.ranges
+    X = Pose2(rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+    true = {k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED}
+    a = np.radians(np.arange(-60.0, 60.0, 0.5))
+    r = predicted_ranges_numpy(SPACE.segments(_key(true)), X, a)[0]
+    r = np.where(np.isfinite(r), r, 6.0) + rng.normal(0.0, 0.01, len(a))
+    X0 = X @ Pose2(rng.normal(0, 0.01), rng.normal(0, 0.02), rng.normal(0, 0.01))
+    cur = {k: rg[k].nominal for k in SEARCHED}
+    best = robust_cost(X0.to_array(), SPACE.segments(_key(cur)), a, r, 0.03)
+    fast = SPACE._estimate_compiled(dict(cur), X0, best, a, r, 0.03)
+    ref = SPACE._estimate_reference(dict(cur), X0, best, a, r, 0.03)
+    assert fast == ref and fast[1] < best and fast[0] != _key(cur)
+    with kernels.disabled():  # the numpy casts: the same search up to rounding
+        slow = SPACE._estimate_reference(dict(cur), X0, best, a, r, 0.03)
+    assert slow[0] == fast[0] and abs(slow[1] - fast[1]) < 1e-9
