@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 from models.frames import Pose2
 from models.pallet import PalletModel, rectangles_to_segments
 from models.pallet_family import BANK_STEPS, SEARCHED, FamilyFace
-from rlpf import kernels
+from rlpf import design_kernels, kernels
 from rlpf.fit import robust_cost, robust_costs_grid
 from rlpf.geometry import (
     _f64,
@@ -352,6 +352,31 @@ def _silhouette_targets(segs: np.ndarray, X_LP: Pose2, angles: np.ndarray,
 
 def polish(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
            angles: np.ndarray, range_sigma: float, scale: float) -> tuple[Pose2, Design]:
+    """``polish_reference`` compiled (``rlpf.design_kernels``) where the kernels are enabled
+    and the family's outlines are affine in its parameters; the same steps to rounding."""
+    if space.family is None or not design:
+        return X_LP, design
+    cur = dict(design)
+    aff = space._affine()
+    if not (kernels.ENABLED and aff is not None and set(cur) == set(SEARCHED)
+            and len(angles) >= 7):
+        return polish_reference(space, design, X_LP, ranges, angles, range_sigma, scale)
+    rg = space.family.family.ranges
+    p = np.array([cur[k] for k in SEARCHED], dtype=float)
+    keys = np.array([j for j, k in enumerate(SEARCHED) if rg[k].hi - rg[k].lo >= 1e-9],
+                    dtype=np.int64)
+    lo = np.array([rg[k].lo for k in SEARCHED])
+    hi = np.array([rg[k].hi for k in SEARCHED])
+    pose = X_LP.to_array()
+    design_kernels.polish(aff, p, keys, lo, hi, pose, _f64(angles), _f64(ranges), range_sigma,
+                          scale, beam_spacing(angles), POLISH_ITERATIONS)
+    return Pose2(*map(float, pose)), _key({k: float(v) for k, v in zip(SEARCHED, p,
+                                                                       strict=True)})
+
+
+def polish_reference(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
+                     angles: np.ndarray, range_sigma: float, scale: float
+                     ) -> tuple[Pose2, Design]:
     """Joint Gauss-Newton steps on the pose and the (continuous) design parameters from the
     bank's best: the range residuals of the beams on block faces, and the bearing residuals of
     the silhouette corners (where the scan puts each edge between two beams, variance

@@ -139,3 +139,29 @@ def test_compiled_design_search_equals_reference(seed):
     with kernels.disabled():  # the numpy casts: the same search up to rounding
         slow = SPACE._estimate_reference(dict(cur), X0, best, a, r, 0.03)
     assert slow[0] == fast[0] and abs(slow[1] - fast[1]) < 1e-9
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_compiled_polish_equals_reference(seed):
+    """The compiled joint pose-design polish (``rlpf.design_kernels``) takes the reference's
+    steps (``polish_reference``): the same design (rounded to 0.1 mm) and the pose to
+    rounding, on a scan with no-returns and ignored beams."""
+    from rlpf.design import polish, polish_reference
+
+    rng = np.random.default_rng(500 + seed)
+    rg = SPACE.family.family.ranges
+    X = Pose2(rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+    true = {k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED}
+    a = np.radians(np.arange(-135.0, 135.0, 0.5))
+    r = predicted_ranges_numpy(SPACE.segments(_key(true)), X, a)[0]
+    r = np.where(np.isfinite(r), r, np.where(rng.random(len(a)) < 0.5, 6.0, np.inf))
+    r = r + rng.normal(0.0, 0.01, len(a))
+    r[rng.random(len(a)) < 0.02] = np.nan
+    d0 = _key({k: float(np.clip(true[k] + rng.normal(0, 0.01), rg[k].lo, rg[k].hi))
+               for k in SEARCHED})
+    X0 = X @ Pose2(rng.normal(0, 0.005), rng.normal(0, 0.01), rng.normal(0, 0.005))
+    fast = polish(SPACE, d0, X0, r, a, 0.01, 0.03)
+    ref = polish_reference(SPACE, d0, X0, r, a, 0.01, 0.03)
+    assert fast[1] == ref[1] and fast[1] != d0
+    np.testing.assert_allclose(fast[0].to_array(), ref[0].to_array(), rtol=0, atol=1e-12)
+    assert fast[0] != X0
