@@ -221,16 +221,11 @@ class DesignSpace:
         p = np.array([cur[k] for k in SEARCHED], dtype=float)
         pose = X_LP.to_array()
         values = self.family.bank_values()
-        width = max(len(v) for v in values.values())
-        for _ in range(SEARCH_SWEEPS):
-            trials = np.full((len(SEARCHED), width), np.nan)
-            for j, k in enumerate(SEARCHED):
-                vs = [v for v in values[k] if v != p[j]]
-                trials[j, :len(vs)] = vs
-            best, changed = kernels.design_pass(aff, aff[1].shape, p, trials, True, pose,
-                                                _SHIFTS, a, r, scale, best)
-            if not changed:
-                break
+        trials = np.full((len(SEARCHED), max(len(v) for v in values.values())), np.nan)
+        for j, k in enumerate(SEARCHED):  # the pass skips the current value
+            trials[j, :len(values[k])] = values[k]
+        best, _ = kernels.design_pass(aff, p, trials, True, SEARCH_SWEEPS, pose, _SHIFTS, a, r,
+                                      scale, best)
         rg = self.family.family.ranges
         for frac in COMPASS_FRACTIONS:
             trials = np.full((len(SEARCHED), 2), np.nan)
@@ -240,8 +235,8 @@ class DesignSpace:
                 vs = sorted({round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
                              for v in (c - step, c + step)} - {c})
                 trials[j, :len(vs)] = vs
-            best, _ = kernels.design_pass(aff, aff[1].shape, p, trials, False, pose,
-                                          _NO_SHIFT, a, r, scale, best)
+            best, _ = kernels.design_pass(aff, p, trials, False, 1, pose, _NO_SHIFT, a, r,
+                                          scale, best)
         design = _key({k: float(v) for k, v in zip(SEARCHED, p, strict=True)})
         X = X_LP if np.array_equal(pose, X_LP.to_array()) else Pose2(*map(float, pose))
         return design, best, X

@@ -153,8 +153,10 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
     r_all = np.where(np.isnan(ranges), np.inf, ranges)
     x = X_init.to_array()
     evals = 0
-    fin = np.isfinite(r_all)
-    p_all = np.stack([r_all[fin] * np.cos(angles[fin]), r_all[fin] * np.sin(angles[fin])], 1)
+    if coarse_scales:  # the scan's points, for the chamfer stages
+        fin = np.isfinite(r_all)
+        p_all = np.stack([r_all[fin] * np.cos(angles[fin]), r_all[fin] * np.sin(angles[fin])],
+                         1)
     for s in coarse_scales:
         X = Pose2(*x)
         idx = sector(segments_P, X, angles, usable, margin=np.radians(3.0) + 2 * s / max(X.x, 1))

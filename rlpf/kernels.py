@@ -38,7 +38,8 @@ def _ranges(segs, x, y, yaw, angles, r_out, hit_out):
     oy = s * x - c * y
     front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
                      np.empty(segs.shape[0]))
-    nf, mx, my, cull = _cast_setup(segs, ox, oy, front, lo, hi)
+    nf, mx, my, cull = _cast_setup(segs, ox, oy, np.ones(segs.shape[0], dtype=np.bool_), front,
+                                   lo, hi)
     for i in range(angles.shape[0]):
         th = angles[i] - yaw
         r_out[i], hit_out[i] = _first_hit_culled(segs, ox, oy, np.cos(th), np.sin(th), front,
@@ -50,13 +51,13 @@ CULL_MARGIN = 1e-7  # widening of each edge's interval (tan of the bearing, >= r
 
 
 @_jit
-def _cast_setup(segs, ox, oy, front, lo, hi):
-    """Per pose: the edges that face the laser at (ox, oy) in P (the back-face test, which
-    does not depend on the beam), in order, into front[:nf], and the interval of
-    bearings each spans, as tan of the bearing off the mid direction (mx, my) of the edges'
-    starts (monotone within +-90 deg), widened by CULL_MARGIN, into lo, hi. A beam outside an
-    edge's interval cannot hit it. cull is False (no interval is used) when an edge end lies
-    more than ~78 deg off (mx, my) or at the laser. Returns (nf, mx, my, cull)."""
+def _cast_setup(segs, ox, oy, include, front, lo, hi):
+    """Per pose: the edges (of those ``include`` marks) that face the laser at (ox, oy) in P
+    (the back-face test, which does not depend on the beam), in order, into front[:nf], and
+    the interval of bearings each spans, as tan of the bearing off the mid direction (mx, my)
+    of the edges' starts (monotone within +-90 deg), widened by CULL_MARGIN, into lo, hi. A
+    beam outside an edge's interval cannot hit it. cull is False (no interval is used) when an
+    edge end lies more than ~78 deg off (mx, my) or at the laser. Returns (nf, mx, my, cull)."""
     sx, sy = 0.0, 0.0
     for j in range(segs.shape[0]):
         sx += segs[j, 0, 0] - ox
@@ -66,6 +67,8 @@ def _cast_setup(segs, ox, oy, front, lo, hi):
     mx, my = (sx / norm, sy / norm) if cull else (1.0, 0.0)
     nf = 0
     for j in range(segs.shape[0]):
+        if not include[j]:
+            continue
         ax0, ay0 = segs[j, 0, 0], segs[j, 0, 1]
         ex, ey = segs[j, 1, 0] - ax0, segs[j, 1, 1] - ay0
         ax, ay = ax0 - ox, ay0 - oy
@@ -73,8 +76,8 @@ def _cast_setup(segs, ox, oy, front, lo, hi):
             continue
         bx, by = segs[j, 1, 0] - ox, segs[j, 1, 1] - oy
         da, db = mx * ax + my * ay, mx * bx + my * by
-        if not (da > CULL_DOT * np.hypot(ax, ay) and db > CULL_DOT * np.hypot(bx, by)
-                and da > 1e-9 and db > 1e-9):
+        if not (da > 1e-9 and db > 1e-9 and da * da > CULL_DOT ** 2 * (ax * ax + ay * ay)
+                and db * db > CULL_DOT ** 2 * (bx * bx + by * by)):
             cull = False
         else:
             qa, qb = (mx * ay - my * ax) / da, (mx * by - my * bx) / db
@@ -149,22 +152,22 @@ def _costs_grid(segs, poses, angles, ranges, s, out):
 
 
 @_jit
-def _bounded_cost(segs, x, y, yaw, angles, meas, s, bound):
-    """``_robust`` of the cast at pose (x, y, yaw), the same sum in the same order, or inf as
-    soon as the running mean reaches ``bound`` (the terms are >= 0, so it cannot end below)."""
-    c, sn = np.cos(yaw), np.sin(yaw)
-    ox, oy = -(c * x + sn * y), sn * x - c * y
-    n = angles.shape[0]
+def _bounded_cost(segs, ox, oy, cb, sb, include, t_rest, meas, s, bound):
+    """``_robust`` of the cast from the laser at (ox, oy) in P, the same sum in the same order,
+    or inf as soon as the running mean reaches ``bound`` (the terms are >= 0, so it cannot end
+    below). cb, sb: the beam directions in P (cos, sin of angle - yaw); the edges cast are
+    those ``include`` marks, and a beam's range is the nearer of their hit and t_rest (the
+    ranges of the other edges, inf for none: one design's cast split in two)."""
+    n = cb.shape[0]
     if n == 0:
         return np.nan
     front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
                      np.empty(segs.shape[0]))
-    nf, mx, my, cull = _cast_setup(segs, ox, oy, front, lo, hi)
+    nf, mx, my, cull = _cast_setup(segs, ox, oy, include, front, lo, hi)
     acc = 0.0
     for i in range(n):
-        th = angles[i] - yaw
-        rh, _ = _first_hit_culled(segs, ox, oy, np.cos(th), np.sin(th), front, lo, hi, nf,
-                                  mx, my, cull)
+        rh, _ = _first_hit_culled(segs, ox, oy, cb[i], sb[i], front, lo, hi, nf, mx, my, cull)
+        rh = min(rh, t_rest[i])
         if not np.isfinite(rh):
             acc += 1.0
         else:
@@ -175,6 +178,18 @@ def _bounded_cost(segs, x, y, yaw, angles, meas, s, bound):
         if acc / n >= bound:
             return np.inf
     return acc / n
+
+
+@_jit
+def _cast_rest(segs, ox, oy, cb, sb, include, out):
+    """Ranges (m, inf for none) of the beams (directions cb, sb in P) against the edges
+    ``include`` marks, from the laser at (ox, oy) in P, into out."""
+    front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
+                     np.empty(segs.shape[0]))
+    nf, mx, my, cull = _cast_setup(segs, ox, oy, include, front, lo, hi)
+    for i in range(cb.shape[0]):
+        out[i], _ = _first_hit_culled(segs, ox, oy, cb[i], sb[i], front, lo, hi, nf, mx, my,
+                                      cull)
 
 
 @_jit
@@ -189,46 +204,85 @@ def _affine_outline(p0, b, A, p, out):
 
 
 @_jit
-def _design_pass(p0, b, A, shape, cur, trials, with_cur, pose, shifts, angles, meas, s,
-                 best):
-    """One pass of ``rlpf.design.DesignSpace.estimate``'s coordinate search over the searched
-    parameters k in order: the trial designs (cur if ``with_cur``, then cur with p_k =
-    trials[k, t] for each non-NaN entry) at the pose shifted along the face by each of
-    ``shifts`` (m, rad); the first of the lowest costs is taken if it is below best - 1e-9.
-    ``cur`` (design) and ``pose`` (x, y, yaw) are updated in place; returns (best, changed)."""
+def _design_pass(p0, b, A, shape, moves, cur, trials, with_cur, sweeps, pose, shifts, angles,
+                 meas, s, best):
+    """``sweeps`` passes of ``rlpf.design.DesignSpace.estimate``'s coordinate search over the
+    searched parameters k in order, until one changes nothing: the trial designs (cur if
+    ``with_cur``, then cur with p_k = trials[k, t] for each entry that is neither NaN nor
+    cur[k]) at the pose shifted along the face by each of ``shifts`` (m, rad); the first of
+    the lowest costs is taken if it is below best - 1e-9. A parameter whose last look changed
+    nothing is skipped while nothing else has changed since (the same look again). The edges
+    parameter k does not move (moves[k, j] False) are cast once per shift. ``cur`` (design)
+    and ``pose`` (x, y, yaw) are updated in place; returns (best, changed)."""
+    K, n = shifts.shape[0], angles.shape[0]
+    poses, cb, sb = np.empty((K, 3)), np.empty((K, n)), np.empty((K, n))
+    version, looked = 0, np.full(cur.shape[0], -1)
+    changed = False
+    for _ in range(sweeps):
+        changed = False
+        for k in range(cur.shape[0]):
+            if looked[k] == version:
+                continue
+            _shifted_poses(pose, shifts, angles, poses, cb, sb)
+            low, arg_v, arg_q = _look(p0, b, A, shape, moves[k], cur, k, trials[k], with_cur,
+                                      poses, cb, sb, meas, s, best - 1e-9)
+            if arg_q >= 0:
+                cur[k] = arg_v
+                pose[:] = poses[arg_q]
+                best, changed, version = low, True, version + 1
+            else:
+                looked[k] = version
+        if not changed:
+            break
+    return best, changed
+
+
+@_jit
+def _look(p0, b, A, shape, moves, cur, k, values, with_cur, poses, cb, sb, meas, s, thr):
+    """One parameter's trials of ``_design_pass`` at every shifted pose: (lowest cost, its
+    value of p_k, its shift) if that cost is below thr, else (inf, NaN, -1)."""
+    K, n = poses.shape[0], cb.shape[1]
     flat = np.empty(b.shape[0])
     segs = flat.reshape(shape)
-    p = np.empty(cur.shape[0])
-    K = shifts.shape[0]
-    poses = np.empty((K, 3))
-    changed = False
-    for k in range(cur.shape[0]):
-        c, sn = np.cos(pose[2]), np.sin(pose[2])
-        for q in range(K):  # X @ Pose2(0, dy, dyaw), as models.frames.Pose2 computes it
-            poses[q, 0] = -sn * shifts[q, 0] + pose[0]
-            poses[q, 1] = c * shifts[q, 0] + pose[1]
-            poses[q, 2] = _wrap(pose[2] + shifts[q, 1])
-        thr = best - 1e-9
-        low, arg_v, arg_q = np.inf, np.nan, -1
-        for t in range(-1, trials.shape[1]):
-            if t < 0 and not with_cur:
-                continue
-            v = cur[k] if t < 0 else trials[k, t]
-            if np.isnan(v):
-                continue
-            p[:] = cur
-            p[k] = v
-            _affine_outline(p0, b, A, p, flat)
-            for q in range(K):
-                f = _bounded_cost(segs, poses[q, 0], poses[q, 1], poses[q, 2], angles, meas,
-                                  s, min(low, thr))
-                if f < low:
-                    low, arg_v, arg_q = f, v, q
-        if arg_q >= 0 and low < thr:
-            cur[k] = arg_v
-            pose[:] = poses[arg_q]
-            best, changed = low, True
-    return best, changed
+    _affine_outline(p0, b, A, cur, flat)
+    ox, oy, rest = np.empty(K), np.empty(K), np.empty((K, n))
+    for q in range(K):
+        c, sn = np.cos(poses[q, 2]), np.sin(poses[q, 2])
+        ox[q], oy[q] = -(c * poses[q, 0] + sn * poses[q, 1]), sn * poses[q, 0] - c * poses[q, 1]
+        _cast_rest(segs, ox[q], oy[q], cb[q], sb[q], ~moves, rest[q])
+    p = cur.copy()
+    low, arg_v, arg_q = np.inf, np.nan, -1
+    for t in range(-1, values.shape[0]):
+        v = cur[k] if t < 0 else values[t]
+        if (t < 0 and not with_cur) or np.isnan(v) or (t >= 0 and v == cur[k]):
+            continue
+        p[k] = v
+        _affine_outline(p0, b, A, p, flat)
+        for q in range(K):
+            f = _bounded_cost(segs, ox[q], oy[q], cb[q], sb[q], moves, rest[q], meas, s,
+                              min(low, thr))
+            if f < low:
+                low, arg_v, arg_q = f, v, q
+    if low < thr:
+        return low, arg_v, arg_q
+    return np.inf, np.nan, -1
+
+
+@_jit
+def _shifted_poses(pose, shifts, angles, poses, cb, sb):
+    """X @ Pose2(0, dy, dyaw) for each shift (as models.frames.Pose2 computes it) into poses,
+    and the beam directions in P at each (cos, sin of angle - yaw; computed once per yaw)."""
+    c, sn = np.cos(pose[2]), np.sin(pose[2])
+    for q in range(shifts.shape[0]):
+        poses[q, 0] = -sn * shifts[q, 0] + pose[0]
+        poses[q, 1] = c * shifts[q, 0] + pose[1]
+        poses[q, 2] = _wrap(pose[2] + shifts[q, 1])
+        if q > 0 and poses[q, 2] == poses[q - 1, 2]:
+            cb[q], sb[q] = cb[q - 1], sb[q - 1]
+            continue
+        for i in range(angles.shape[0]):
+            th = angles[i] - poses[q, 2]
+            cb[q, i], sb[q, i] = np.cos(th), np.sin(th)
 
 
 @_jit
@@ -431,14 +485,15 @@ def robust_costs_grid(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
     return out
 
 
-def design_pass(aff: tuple, shape: tuple, cur: np.ndarray, trials: np.ndarray,
-                with_cur: bool, pose: np.ndarray, shifts: np.ndarray, angles: np.ndarray,
-                meas: np.ndarray, s: float, best: float) -> tuple[float, bool]:
-    """Compiled pass of the design coordinate search (``_design_pass``); ``aff`` = (p0, b, A)
-    of ``DesignSpace._affine``; ``cur`` and ``pose`` are updated in place."""
+def design_pass(aff: tuple, cur: np.ndarray, trials: np.ndarray, with_cur: bool, sweeps: int,
+                pose: np.ndarray, shifts: np.ndarray, angles: np.ndarray, meas: np.ndarray,
+                s: float, best: float) -> tuple[float, bool]:
+    """Compiled passes of the design coordinate search (``_design_pass``); ``aff`` = (p0, b,
+    A) of ``DesignSpace._affine``; ``cur`` and ``pose`` are updated in place."""
     p0, b, A = aff
-    f, changed = _design_pass(p0, b.ravel(), A, shape, cur, trials, with_cur, pose, shifts,
-                              angles, meas, float(s), float(best))
+    moves = np.ascontiguousarray((A.reshape(b.shape[0], 4, -1) != 0.0).any(axis=1).T)
+    f, changed = _design_pass(p0, b.ravel(), A, b.shape, moves, cur, trials, with_cur,
+                              int(sweeps), pose, shifts, angles, meas, float(s), float(best))
     return float(f), bool(changed)
 
 
