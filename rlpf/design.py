@@ -356,12 +356,7 @@ def polish(space: DesignSpace, design: Design, X_LP: Pose2, ranges: np.ndarray,
     if not (kernels.ENABLED and aff is not None and set(cur) == set(SEARCHED)
             and len(angles) >= 7):
         return polish_reference(space, design, X_LP, ranges, angles, range_sigma, scale)
-    rg = space.family.family.ranges
-    p = np.array([cur[k] for k in SEARCHED], dtype=float)
-    keys = np.array([j for j, k in enumerate(SEARCHED) if rg[k].hi - rg[k].lo >= 1e-9],
-                    dtype=np.int64)
-    lo = np.array([rg[k].lo for k in SEARCHED])
-    hi = np.array([rg[k].hi for k in SEARCHED])
+    _, p, keys, lo, hi = _compiled_args(space, cur)
     pose = X_LP.to_array()
     design_kernels.polish(aff, p, keys, lo, hi, pose, _f64(angles), _f64(ranges), range_sigma,
                           scale, beam_spacing(angles), POLISH_ITERATIONS)
@@ -508,7 +503,9 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
         return np.linalg.inv(info_pose), {}
     a, r = _beams(space, design, X_LP, ranges, angles)
     cur = dict(design)
-    jac = _joint_jacobian(space, cur, X_LP, a, r, scale)
+    compiled = _compiled_args(space, cur)
+    jac = (_joint_jacobian(space, cur, X_LP, a, r, scale) if compiled is None
+           else _joint_jacobian_compiled(space, compiled, X_LP, a, r, scale))
     if jac is None:
         return np.linalg.inv(info_pose), {}
     _, J_p, J_d, keys, hit, a_ok = jac
@@ -524,10 +521,35 @@ def design_marginal_covariance(space: DesignSpace, design: Design, X_LP: Pose2,
     H[3 + nd:, 3 + nd:] += np.eye(len(sides)) / tol**2
     if sc is not None:
         sil, g_p, d_dp, w_b = sc
-        G = np.hstack([g_p, _corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp),
-                       _side_corner_columns(segs, X_LP, sil, d_dp, sides)])
+        G_d = (_corner_design_jacobian(space, cur, keys, X_LP, sil, d_dp) if compiled is None
+               else design_kernels.corner_design_jacobian(*compiled, X_LP.yaw, sil, d_dp))
+        G = np.hstack([g_p, G_d, _side_corner_columns(segs, X_LP, sil, d_dp, sides)])
         H += G.T @ G * w_b
     return _schur_pose_covariance(H, keys)
+
+
+def _compiled_args(space: DesignSpace, cur: dict) -> tuple | None:
+    """(affine map, searched parameters, indices of those with a range, lo, hi) for the
+    compiled Jacobians (``rlpf.design_kernels``), or None where they do not apply."""
+    aff = space._affine()
+    if not (kernels.ENABLED and aff is not None and set(cur) == set(SEARCHED)):
+        return None
+    rg = space.family.family.ranges
+    return (aff, np.array([cur[k] for k in SEARCHED], dtype=float),
+            np.array([j for j, k in enumerate(SEARCHED) if rg[k].hi - rg[k].lo >= 1e-9],
+                     dtype=np.int64),
+            np.array([rg[k].lo for k in SEARCHED]), np.array([rg[k].hi for k in SEARCHED]))
+
+
+def _joint_jacobian_compiled(space: DesignSpace, args: tuple, X_LP: Pose2, a: np.ndarray,
+                             r: np.ndarray, scale: float):
+    """``_joint_jacobian`` by ``design_kernels.joint_rows`` (same rows, to rounding)."""
+    keys = [SEARCHED[j] for j in args[2]]
+    e, J_p, J_d, hit, a_ok = design_kernels.joint_rows(*args, X_LP.to_array(), _f64(a),
+                                                       _f64(r), scale)
+    if not keys or len(e) < 3:
+        return None
+    return e, J_p, J_d, keys, hit, a_ok
 
 
 def _schur_pose_covariance(H: np.ndarray, keys: list[str]) -> tuple[np.ndarray, dict]:

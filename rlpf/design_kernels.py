@@ -106,7 +106,8 @@ def _fd_pair(p0, b, A, cur, k, lo_k, hi_k, flat_lo, flat_hi):
 def _range_rows(p0, b, A, shape, cur, keys, lo, hi, segs, x, y, yaw, a, r, scale):
     """``rlpf.design._joint_jacobian``: residuals e (n_ok,), pose Jacobian (n_ok, 3) and
     design Jacobian (n_ok, len(keys)) of the beams a (ranges r) on block faces within
-    ``scale`` whose hit segment the design differences keep."""
+    ``scale`` whose hit segment the design differences keep, their indices into a and the
+    segments they hit."""
     n, nk = a.shape[0], keys.shape[0]
     rh, hit = np.empty(n), np.empty(n, dtype=np.int64)
     _ranges(segs, x, y, yaw, a, rh, hit)
@@ -135,7 +136,7 @@ def _range_rows(p0, b, A, shape, cur, keys, lo, hi, segs, x, y, yaw, a, r, scale
     for q in range(sel.shape[0]):
         e[q] = r[sel[q]] - rh[sel[q]]
         J_d[q] = cols[sel[q]]
-    return e, J_p, J_d
+    return e, J_p, J_d, sel, hit[sel]
 
 
 @_jit
@@ -161,18 +162,30 @@ def _corner_rows(p0, b, A, shape, cur, keys, lo, hi, segs, x, y, yaw, angles, r_
     G = np.empty((idx.shape[0], 3 + nk))
     for q in range(idx.shape[0]):
         G[q, :3] = g[idx[q]]
+    G[:, 3:] = _corner_design_cols(p0, b, A, shape, cur, keys, lo, hi, yaw, sil[idx],
+                                   d_dp[idx])
+    return e_s[idx], G, (12.0 / dtheta ** 2 if dtheta > 0 else 0.0)
+
+
+@_jit
+def _corner_design_cols(p0, b, A, shape, cur, keys, lo, hi, yaw, sil, d_dp):
+    """``rlpf.design._corner_design_jacobian``: d bearing / d design parameter (n, len(keys))
+    of the corners sil (bearing gradients d_dp on their position in L) by central
+    differences."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.empty((sil.shape[0], keys.shape[0]))
     f_lo, f_hi = np.empty(b.shape[0]), np.empty(b.shape[0])
-    for col in range(nk):
+    for col in range(keys.shape[0]):
         k = keys[col]
         v_lo, v_hi = _fd_pair(p0, b, A, cur, k, lo[k], hi[k], f_lo, f_hi)
         s_lo, s_hi = f_lo.reshape(shape), f_hi.reshape(shape)
-        for q in range(idx.shape[0]):
-            j = sil[idx[q]]
+        for q in range(sil.shape[0]):
+            j = sil[q]
             dx = s_hi[j, 0, 0] - s_lo[j, 0, 0]
             dy = s_hi[j, 0, 1] - s_lo[j, 0, 1]
-            G[q, 3 + col] = (d_dp[idx[q], 0] * (dx * c - dy * s)
-                             + d_dp[idx[q], 1] * (dx * s + dy * c)) / (v_hi - v_lo)
-    return e_s[idx], G, (12.0 / dtheta ** 2 if dtheta > 0 else 0.0)
+            out[q, col] = (d_dp[q, 0] * (dx * c - dy * s)
+                           + d_dp[q, 1] * (dx * s + dy * c)) / (v_hi - v_lo)
+    return out
 
 
 @_jit
@@ -186,8 +199,8 @@ def _normal_equations(p0, b, A, shape, cur, keys, lo, hi, prior, pose, angles, r
     segs = flat.reshape(shape)
     x, y, yaw = pose[0], pose[1], pose[2]
     idx = _sector(segs, x, y, yaw, angles, usable, SECTOR_MARGIN)
-    e, J_p, J_d = _range_rows(p0, b, A, shape, cur, keys, lo, hi, segs, x, y, yaw,
-                              angles[idx], r_all[idx], scale)
+    e, J_p, J_d, _, _ = _range_rows(p0, b, A, shape, cur, keys, lo, hi, segs, x, y, yaw,
+                                    angles[idx], r_all[idx], scale)
     H, g = np.zeros((3 + nk, 3 + nk)), np.zeros(3 + nk)
     if nk == 0 or e.shape[0] < 3:
         return H, g, False
@@ -230,9 +243,35 @@ def polish(aff: tuple, cur: np.ndarray, keys: np.ndarray, lo: np.ndarray, hi: np
     searched parameters ``cur`` (m, all of them, in SEARCHED order) and ``pose`` (x, y, yaw of
     X_LP) are updated in place; ``keys``: indices of the parameters with a range, ``lo``,
     ``hi``: the family's ranges (m); ``ranges``, ``angles``: the whole scan (NaN: ignored)."""
-    p0, b, A = aff
     usable = ~np.isnan(ranges)
     r_all = np.where(usable, ranges, np.inf)
     prior = np.array([12.0 / (hi[k] - lo[k]) ** 2 for k in keys])
-    _polish(p0, b.ravel(), A, b.shape, cur, keys, lo, hi, prior, pose, angles, r_all, usable,
+    _polish(*_design_args(aff, cur, keys, lo, hi), prior, pose, angles, r_all, usable,
             float(scale), 1.0 / max(range_sigma, 1e-4) ** 2, float(dtheta), int(iterations))
+
+
+def _design_args(aff: tuple, cur: np.ndarray, keys: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray) -> tuple:
+    p0, b, A = aff
+    return p0, b.ravel(), A, b.shape, cur, keys, lo, hi
+
+
+def joint_rows(aff: tuple, cur: np.ndarray, keys: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               X: np.ndarray, a: np.ndarray, r: np.ndarray, scale: float) -> tuple:
+    """Compiled ``rlpf.design._joint_jacobian`` (arguments as ``polish``; X: x, y, yaw of
+    X_LP; a, r: the beams and their ranges, inf for none): (e, J_p, J_d, hit, a_ok)."""
+    flat = np.empty(aff[1].size)
+    _affine_outline(aff[0], aff[1].ravel(), aff[2], cur, flat)
+    e, J_p, J_d, sel, hit = _range_rows(*_design_args(aff, cur, keys, lo, hi),
+                                        flat.reshape(aff[1].shape), float(X[0]), float(X[1]),
+                                        float(X[2]), a, r, float(scale))
+    return e, J_p, J_d, hit, a[sel]
+
+
+def corner_design_jacobian(aff: tuple, cur: np.ndarray, keys: np.ndarray, lo: np.ndarray,
+                           hi: np.ndarray, yaw: float, sil: np.ndarray, d_dp: np.ndarray
+                           ) -> np.ndarray:
+    """Compiled ``rlpf.design._corner_design_jacobian`` (n corners, len(keys))."""
+    return _corner_design_cols(*_design_args(aff, cur, keys, lo, hi), float(yaw),
+                               np.ascontiguousarray(sil, dtype=np.int64),
+                               np.ascontiguousarray(d_dp, dtype=np.float64))

@@ -165,3 +165,25 @@ def test_compiled_polish_equals_reference(seed):
     assert fast[1] == ref[1] and fast[1] != d0
     np.testing.assert_allclose(fast[0].to_array(), ref[0].to_array(), rtol=0, atol=1e-12)
     assert fast[0] != X0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_design_covariance_equals_reference(seed, monkeypatch):
+    """The design-marginal covariance with the compiled range and corner Jacobians equals the
+    numpy Jacobians' (``_compiled_args`` None) to rounding."""
+    import rlpf.design as design
+
+    rng = np.random.default_rng(700 + seed)
+    rg = SPACE.family.family.ranges
+    X = Pose2(rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+    d = _key({k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED})
+    a = np.radians(np.arange(-135.0, 135.0, 0.5))
+    r = predicted_ranges_numpy(SPACE.segments(d), X, a)[0]
+    r = np.where(np.isfinite(r), r, 6.0) + rng.normal(0.0, 0.01, len(a))
+    cov, var = design.design_marginal_covariance(SPACE, d, X, r, a, 0.01, 0.03, np.eye(3))
+    monkeypatch.setattr(design, "_compiled_args", lambda space, cur: None)
+    ref, ref_var = design.design_marginal_covariance(SPACE, d, X, r, a, 0.01, 0.03, np.eye(3))
+    np.testing.assert_allclose(cov, ref, rtol=1e-9, atol=0)
+    assert var.keys() == ref_var.keys() and len(var) == len(SEARCHED)
+    np.testing.assert_allclose([var[k] for k in var], [ref_var[k] for k in var], rtol=1e-9)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
