@@ -54,18 +54,35 @@ CULL_MARGIN = 1e-7  # widening of each edge's interval (tan of the bearing, >= r
 def _cast_setup(segs, ox, oy, include, front, lo, hi):
     """Per pose: the edges (of those ``include`` marks) that face the laser at (ox, oy) in P
     (the back-face test, which does not depend on the beam), in order, into front[:nf], and
-    the interval of bearings each spans, as tan of the bearing off the mid direction (mx, my)
-    of the edges' starts (monotone within +-90 deg), widened by CULL_MARGIN, into lo, hi. A
-    beam outside an edge's interval cannot hit it. cull is False (no interval is used) when an
-    edge end lies more than ~78 deg off (mx, my) or at the laser. Returns (nf, mx, my, cull)."""
+    the interval of bearings each spans (``_cast_intervals``) about the mid direction
+    (mx, my) of the edges' starts. Returns (nf, mx, my, cull)."""
+    mx, my, ok = _mid_direction(segs, ox, oy)
+    nf, cull = _cast_intervals(segs, ox, oy, include, mx, my, front, lo, hi)
+    return nf, mx, my, cull and ok
+
+
+@_jit
+def _mid_direction(segs, ox, oy):
+    """Unit direction (mx, my) from (ox, oy) to the mean of the edges' starts, and whether
+    there is one (not at the laser)."""
     sx, sy = 0.0, 0.0
     for j in range(segs.shape[0]):
         sx += segs[j, 0, 0] - ox
         sy += segs[j, 0, 1] - oy
     norm = np.hypot(sx, sy)
-    cull = norm > 1e-9
-    mx, my = (sx / norm, sy / norm) if cull else (1.0, 0.0)
-    nf = 0
+    if norm > 1e-9:
+        return sx / norm, sy / norm, True
+    return 1.0, 0.0, False
+
+
+@_jit
+def _cast_intervals(segs, ox, oy, include, mx, my, front, lo, hi):
+    """The edges marked ``include`` that face the laser at (ox, oy) in P, in order, into
+    front[:nf], and the interval of bearings each spans, as tan of the bearing off the unit
+    (mx, my) (monotone within +-90 deg), widened by CULL_MARGIN, into lo, hi. A beam outside
+    an edge's interval cannot hit it. cull is False (no interval is used) when an edge end
+    lies more than ~78 deg off (mx, my) or at the laser. Returns (nf, cull)."""
+    nf, cull = 0, True
     for j in range(segs.shape[0]):
         if not include[j]:
             continue
@@ -84,18 +101,32 @@ def _cast_setup(segs, ox, oy, include, front, lo, hi):
             lo[nf], hi[nf] = min(qa, qb) - CULL_MARGIN, max(qa, qb) + CULL_MARGIN
         front[nf] = j
         nf += 1
-    return nf, mx, my, cull
+    return nf, cull
+
+
+@_jit
+def _beam_tan(mx, my, dx, dy):
+    """(tan of the bearing of the unit beam (dx, dy) off (mx, my), whether it is within
+    ~78 deg so that the edge intervals apply)."""
+    dd = mx * dx + my * dy
+    if dd > CULL_DOT:
+        return (mx * dy - my * dx) / dd, True
+    return 0.0, False
 
 
 @_jit
 def _first_hit_culled(segs, ox, oy, dx, dy, front, lo, hi, nf, mx, my, cull):
     """Range (m, inf for none) and segment (-1) of the first hit of the beam from (ox, oy)
-    along the unit (dx, dy), both in P: the edges ``_cast_setup`` kept, in order, skipping
-    those whose bearing interval the beam lies outside (it cannot hit them), so the same
-    answer as testing every edge."""
-    dd = mx * dx + my * dy
-    use = cull and dd > CULL_DOT
-    q = (mx * dy - my * dx) / dd if use else 0.0
+    along the unit (dx, dy), both in P: ``_first_hit_tan`` with the beam's bearing."""
+    q, use = _beam_tan(mx, my, dx, dy)
+    return _first_hit_tan(segs, ox, oy, dx, dy, q, cull and use, front, lo, hi, nf)
+
+
+@_jit
+def _first_hit_tan(segs, ox, oy, dx, dy, q, use, front, lo, hi, nf):
+    """The first hit (range, segment) of the beam: the edges front[:nf] in order, skipping
+    (when ``use``) those whose interval [lo, hi] the beam's bearing q lies outside (it cannot
+    hit them), so the same answer as testing every edge."""
     best, bj = np.inf, -1
     for f in range(nf):
         if use and not (q >= lo[f] and q <= hi[f]):
@@ -129,14 +160,20 @@ def _robust(ranges, rh, s):
     acc = 0.0
     n = ranges.shape[0]
     for i in range(n):
-        if not np.isfinite(rh[i]):
-            acc += 1.0
-            continue
-        e = abs(ranges[i] - rh[i])
-        if not (e < 10.0 * s):  # also inf and NaN
-            e = 10.0 * s
-        acc += 1.0 - np.exp(-0.5 * (e / s) ** 2)
+        acc += _term(ranges[i], rh[i], s)
     return acc / n if n else np.nan
+
+
+@_jit
+def _term(meas, rh, s):
+    """One beam's robust cost: 1 - exp(-e^2 / 2 s^2), e = min(|meas - rh|, 10 s); 1 where the
+    model predicts no hit (rh inf)."""
+    if not np.isfinite(rh):
+        return 1.0
+    e = abs(meas - rh)
+    if not (e < 10.0 * s):  # also inf and NaN
+        e = 10.0 * s
+    return 1.0 - np.exp(-0.5 * (e / s) ** 2)
 
 
 @_jit
@@ -152,44 +189,41 @@ def _costs_grid(segs, poses, angles, ranges, s, out):
 
 
 @_jit
-def _bounded_cost(segs, ox, oy, cb, sb, include, t_rest, meas, s, bound):
+def _bounded_cost(segs, ox, oy, cb, sb, tq, tuse, mx, my, include, rest, meas, s, bound):
     """``_robust`` of the cast from the laser at (ox, oy) in P, the same sum in the same order,
     or inf as soon as the running mean reaches ``bound`` (the terms are >= 0, so it cannot end
-    below). cb, sb: the beam directions in P (cos, sin of angle - yaw); the edges cast are
-    those ``include`` marks, and a beam's range is the nearer of their hit and t_rest (the
-    ranges of the other edges, inf for none: one design's cast split in two)."""
+    below). cb, sb: the beam directions in P (cos, sin of angle - yaw), tq, tuse their
+    ``_beam_tan`` about (mx, my); the edges cast are those ``include`` marks, and a beam's
+    range is the nearer of their hit and ``rest`` (ranges, inf for none, and terms (n, 2) of
+    the other edges: one design's cast split in two)."""
     n = cb.shape[0]
     if n == 0:
         return np.nan
     front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
                      np.empty(segs.shape[0]))
-    nf, mx, my, cull = _cast_setup(segs, ox, oy, include, front, lo, hi)
+    nf, cull = _cast_intervals(segs, ox, oy, include, mx, my, front, lo, hi)
     acc = 0.0
     for i in range(n):
-        rh, _ = _first_hit_culled(segs, ox, oy, cb[i], sb[i], front, lo, hi, nf, mx, my, cull)
-        rh = min(rh, t_rest[i])
-        if not np.isfinite(rh):
-            acc += 1.0
-        else:
-            e = abs(meas[i] - rh)
-            if not (e < 10.0 * s):  # also inf and NaN
-                e = 10.0 * s
-            acc += 1.0 - np.exp(-0.5 * (e / s) ** 2)
+        rh, _ = _first_hit_tan(segs, ox, oy, cb[i], sb[i], tq[i], cull and tuse[i], front, lo,
+                               hi, nf)
+        acc += _term(meas[i], rh, s) if rh < rest[i, 0] else rest[i, 1]
         if acc / n >= bound:
             return np.inf
     return acc / n
 
 
 @_jit
-def _cast_rest(segs, ox, oy, cb, sb, include, out):
-    """Ranges (m, inf for none) of the beams (directions cb, sb in P) against the edges
-    ``include`` marks, from the laser at (ox, oy) in P, into out."""
+def _cast_rest(segs, ox, oy, cb, sb, tq, tuse, mx, my, include, meas, s, out):
+    """Ranges (m, inf for none) of the beams (directions cb, sb in P, ``_beam_tan`` tq, tuse
+    about (mx, my)) against the edges ``include`` marks, from the laser at (ox, oy) in P, and
+    their terms (``_term``): into out (n, 2)."""
     front, lo, hi = (np.empty(segs.shape[0], dtype=np.int64), np.empty(segs.shape[0]),
                      np.empty(segs.shape[0]))
-    nf, mx, my, cull = _cast_setup(segs, ox, oy, include, front, lo, hi)
+    nf, cull = _cast_intervals(segs, ox, oy, include, mx, my, front, lo, hi)
     for i in range(cb.shape[0]):
-        out[i], _ = _first_hit_culled(segs, ox, oy, cb[i], sb[i], front, lo, hi, nf, mx, my,
-                                      cull)
+        out[i, 0], _ = _first_hit_tan(segs, ox, oy, cb[i], sb[i], tq[i], cull and tuse[i],
+                                      front, lo, hi, nf)
+        out[i, 1] = _term(meas[i], out[i, 0], s)
 
 
 @_jit
@@ -245,11 +279,17 @@ def _look(p0, b, A, shape, moves, cur, k, values, with_cur, poses, cb, sb, meas,
     flat = np.empty(b.shape[0])
     segs = flat.reshape(shape)
     _affine_outline(p0, b, A, cur, flat)
-    ox, oy, rest = np.empty(K), np.empty(K), np.empty((K, n))
+    ox, oy, mid = np.empty(K), np.empty(K), np.empty((K, 2))
+    rest, tq, tuse = np.empty((K, n, 2)), np.empty((K, n)), np.empty((K, n), dtype=np.bool_)
     for q in range(K):
         c, sn = np.cos(poses[q, 2]), np.sin(poses[q, 2])
         ox[q], oy[q] = -(c * poses[q, 0] + sn * poses[q, 1]), sn * poses[q, 0] - c * poses[q, 1]
-        _cast_rest(segs, ox[q], oy[q], cb[q], sb[q], ~moves, rest[q])
+        mid[q, 0], mid[q, 1], ok = _mid_direction(segs, ox[q], oy[q])
+        for i in range(n):
+            tq[q, i], tuse[q, i] = _beam_tan(mid[q, 0], mid[q, 1], cb[q, i], sb[q, i])
+            tuse[q, i] = tuse[q, i] and ok
+        _cast_rest(segs, ox[q], oy[q], cb[q], sb[q], tq[q], tuse[q], mid[q, 0], mid[q, 1],
+                   ~moves, meas, s, rest[q])
     p = cur.copy()
     low, arg_v, arg_q = np.inf, np.nan, -1
     for t in range(-1, values.shape[0]):
@@ -259,8 +299,8 @@ def _look(p0, b, A, shape, moves, cur, k, values, with_cur, poses, cb, sb, meas,
         p[k] = v
         _affine_outline(p0, b, A, p, flat)
         for q in range(K):
-            f = _bounded_cost(segs, ox[q], oy[q], cb[q], sb[q], moves, rest[q], meas, s,
-                              min(low, thr))
+            f = _bounded_cost(segs, ox[q], oy[q], cb[q], sb[q], tq[q], tuse[q], mid[q, 0],
+                              mid[q, 1], moves, rest[q], meas, s, min(low, thr))
             if f < low:
                 low, arg_v, arg_q = f, v, q
     if low < thr:
