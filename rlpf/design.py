@@ -53,6 +53,7 @@ class DesignSpace:
     _segments: dict = field(default_factory=dict, repr=False)
     _affine_map: tuple | None = field(default=None, repr=False)
     _affine_checked: bool = field(default=False, repr=False)
+    _bank: np.ndarray | None = field(default=None, repr=False)
 
     @staticmethod
     def of(model_or_family: PalletModel | FamilyFace, z: float) -> DesignSpace:
@@ -220,20 +221,21 @@ class DesignSpace:
         aff = self._affine()
         p = np.array([cur[k] for k in SEARCHED], dtype=float)
         pose = X_LP.to_array()
-        values = self.family.bank_values()
-        trials = np.full((len(SEARCHED), max(len(v) for v in values.values())), np.nan)
-        for j, k in enumerate(SEARCHED):  # the pass skips the current value
-            trials[j, :len(values[k])] = values[k]
-        best, _ = kernels.design_pass(aff, p, trials, True, SEARCH_SWEEPS, pose, _SHIFTS, a, r,
-                                      scale, best)
+        if self._bank is None:  # (parameters, bank values) NaN-padded; the pass skips cur
+            values = self.family.bank_values()
+            self._bank = np.full((len(SEARCHED), max(map(len, values.values()))), np.nan)
+            for j, k in enumerate(SEARCHED):
+                self._bank[j, :len(values[k])] = values[k]
+        best, _ = kernels.design_pass(aff, p, self._bank, True, SEARCH_SWEEPS, pose, _SHIFTS, a,
+                                      r, scale, best)
         rg = self.family.family.ranges
         for frac in COMPASS_FRACTIONS:
             trials = np.full((len(SEARCHED), 2), np.nan)
             for j, k in enumerate(SEARCHED):
-                step = frac * (rg[k].hi - rg[k].lo) / (BANK_STEPS - 1)
-                c = float(p[j])
-                vs = sorted({round(float(np.clip(v, rg[k].lo, rg[k].hi)), 5)
-                             for v in (c - step, c + step)} - {c})
+                lo, hi = rg[k].lo, rg[k].hi
+                step = frac * (hi - lo) / (BANK_STEPS - 1)
+                c = float(p[j])  # min/max: np.clip's value on floats
+                vs = sorted({round(min(max(v, lo), hi), 5) for v in (c - step, c + step)} - {c})
                 trials[j, :len(vs)] = vs
             best, _ = kernels.design_pass(aff, p, trials, False, 1, pose, _NO_SHIFT, a, r,
                                           scale, best)

@@ -171,12 +171,30 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
                            "xatol": 1e-3, "fatol": 1e-4, "maxfev": max_evals})
         evals += res.nfev
         x = res.x
-    # direct search on the beam-range cost
+    fine = _fine_compiled if kernels.ENABLED and search == "compass" else _fine
+    x, n, n_in, JtJ, info, n_beams, cost = fine(segments_P, angles, r_all, usable, x,
+                                                final_scale, max_evals, gn_iterations, search)
+    evals += n
+    if n_in >= 3 and JtJ is not None:
+        info = info + JtJ / max(range_sigma, 1e-4) ** 2  # floor: noise-free inputs
+    if np.linalg.cond(info) < 1e12:
+        cov = np.linalg.inv(info)
+    else:
+        cov = np.full((3, 3), np.nan)  # unobservable from this scan
+    return FitResult(Pose2(*x), cov, cost, n_beams, n_in, evals)
+
+
+def _fine(segments_P: np.ndarray, angles: np.ndarray, r_all: np.ndarray, usable: np.ndarray,
+          x: np.ndarray, final_scale: float, max_evals: int, gn_iterations: int, search: str):
+    """``refine``'s fine stages from pose x: the direct search on the beam-range cost (width
+    ``final_scale``) over the sector, Gauss-Newton on the sector of its result, the
+    silhouette information there. Returns (pose, evaluations, inliers, J^T J or None,
+    silhouette information 3x3, beams of the sector, cost)."""
+    evals = 0
     idx = sector(segments_P, Pose2(*x), angles, usable)
     if len(idx) >= 3:
-        x, n = direct_search(x, segments_P, angles[idx], r_all[idx], final_scale, max_evals,
-                             search)
-        evals += n
+        x, evals = direct_search(x, segments_P, angles[idx], r_all[idx], final_scale,
+                                 max_evals, search)
     idx = sector(segments_P, Pose2(*x), angles, usable)
     dtheta = beam_spacing(angles)
     a, r = angles[idx], r_all[idx]
@@ -184,15 +202,19 @@ def refine(segments_P: np.ndarray, ranges: np.ndarray, angles: np.ndarray, X_ini
     x, n_in, JtJ, steps = how(_f64(segments_P), _f64(a), _f64(r), x, final_scale, dtheta,
                               gn_iterations)
     info = silhouette_information(segments_P, Pose2(*x), angles)
-    evals += steps
-    if n_in >= 3 and JtJ is not None:
-        info = info + JtJ / max(range_sigma, 1e-4) ** 2  # floor: noise-free inputs
-    if np.linalg.cond(info) < 1e12:
-        cov = np.linalg.inv(info)
-    else:
-        cov = np.full((3, 3), np.nan)  # unobservable from this scan
     cost = robust_cost(x, segments_P, a, r, final_scale) if len(a) else 1.0
-    return FitResult(Pose2(*x), cov, cost, len(idx), n_in, evals)
+    return x, evals + steps, n_in, JtJ, info, len(idx), cost
+
+
+def _fine_compiled(segments_P: np.ndarray, angles: np.ndarray, r_all: np.ndarray,
+                   usable: np.ndarray, x: np.ndarray, final_scale: float, max_evals: int,
+                   gn_iterations: int, search: str):
+    """``_fine`` with the compass search, as one compiled call (``kernels.refine_fine``: the
+    same kernels in the same order, so the same pose, inliers and information)."""
+    h = np.array([0.5 * final_scale, 0.5 * final_scale, YAW_STEP0])
+    return kernels.refine_fine(_f64(segments_P), np.asarray(x, dtype=np.float64),
+                               _f64(angles), _f64(r_all), usable, final_scale, max_evals, h,
+                               XATOL, FATOL, beam_spacing(angles), gn_iterations)
 
 
 def _gauss_newton(segments_P: np.ndarray, a: np.ndarray, r: np.ndarray, x: np.ndarray,

@@ -487,6 +487,42 @@ def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
     return info * (12.0 / dtheta ** 2)
 
 
+SECTOR_MARGIN = np.radians(3.0)  # rad, rlpf.geometry.sector's default margin
+SILHOUETTE_DEPTH = 0.05  # m, rlpf.geometry.silhouette_information's default depth step
+
+
+@_jit
+def _refine_fine(segs, x0, angles, r_all, usable, s, max_evals, h0, xatol, fatol, dtheta,
+                 iterations):
+    """``rlpf.fit._fine``: compass search over the sector of x0, Gauss-Newton over the sector
+    of its result, the silhouette information and the cost there."""
+    x, evals = x0.copy(), 0
+    idx = _sector(segs, x[0], x[1], x[2], angles, usable, SECTOR_MARGIN)
+    if idx.shape[0] >= 3:
+        x, evals = _compass(segs, x, angles[idx], r_all[idx], s, h0, max_evals, xatol, fatol)
+    idx = _sector(segs, x[0], x[1], x[2], angles, usable, SECTOR_MARGIN)
+    a, r = angles[idx], r_all[idx]
+    x, n_in, JtJ, have_j, steps = _gauss_newton(segs, a, r, x, s, dtheta, iterations)
+    info = _silhouette_information(segs, x[0], x[1], x[2], dtheta, SILHOUETTE_DEPTH)
+    cost = 1.0
+    if a.shape[0] > 0:
+        rh, hit = np.empty(a.shape[0]), np.empty(a.shape[0], dtype=np.int64)
+        _ranges(segs, x[0], x[1], x[2], a, rh, hit)
+        cost = _robust(r, rh, s)
+    return x, evals + steps, n_in, JtJ, have_j, info, idx.shape[0], cost
+
+
+def refine_fine(segs: np.ndarray, x0: np.ndarray, angles: np.ndarray, r_all: np.ndarray,
+                usable: np.ndarray, s: float, max_evals: int, h0: np.ndarray, xatol: float,
+                fatol: float, dtheta: float, iterations: int):
+    """Compiled ``rlpf.fit._fine`` (compass search): (pose, evaluations, inliers, J^T J or
+    None, silhouette information, sector beams, cost)."""
+    x, n, n_in, JtJ, have_j, info, n_beams, cost = _refine_fine(
+        segs, x0, angles, r_all, np.ascontiguousarray(usable, dtype=np.bool_), float(s),
+        int(max_evals), h0, float(xatol), float(fatol), float(dtheta), int(iterations))
+    return x, int(n), int(n_in), (JtJ if have_j else None), info, int(n_beams), float(cost)
+
+
 def ranges(segs: np.ndarray, x: float, y: float, yaw: float, angles: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
     """Compiled ``predicted_ranges``: (ranges (n,), hit segment (n,), -1 for none)."""
