@@ -53,7 +53,8 @@ class DesignSpace:
     _segments: dict = field(default_factory=dict, repr=False)
     _affine_map: tuple | None = field(default=None, repr=False)
     _affine_checked: bool = field(default=False, repr=False)
-    _bank: np.ndarray | None = field(default=None, repr=False)
+    _bank: np.ndarray | None = field(default=None, repr=False)  # the compiled search's
+    _moves: np.ndarray | None = field(default=None, repr=False)  # (see _estimate_compiled)
 
     @staticmethod
     def of(model_or_family: PalletModel | FamilyFace, z: float) -> DesignSpace:
@@ -222,12 +223,13 @@ class DesignSpace:
         p = np.array([cur[k] for k in SEARCHED], dtype=float)
         pose = X_LP.to_array()
         if self._bank is None:  # (parameters, bank values) NaN-padded; the pass skips cur
+            self._moves = kernels.edges_moved(aff)
             values = self.family.bank_values()
             self._bank = np.full((len(SEARCHED), max(map(len, values.values()))), np.nan)
             for j, k in enumerate(SEARCHED):
                 self._bank[j, :len(values[k])] = values[k]
-        best, _ = kernels.design_pass(aff, p, self._bank, True, SEARCH_SWEEPS, pose, _SHIFTS, a,
-                                      r, scale, best)
+        best, _ = kernels.design_pass(aff, self._moves, p, self._bank, True, SEARCH_SWEEPS,
+                                      pose, _SHIFTS, a, r, scale, best)
         rg = self.family.family.ranges
         for frac in COMPASS_FRACTIONS:
             trials = np.full((len(SEARCHED), 2), np.nan)
@@ -237,8 +239,8 @@ class DesignSpace:
                 c = float(p[j])  # min/max: np.clip's value on floats
                 vs = sorted({round(min(max(v, lo), hi), 5) for v in (c - step, c + step)} - {c})
                 trials[j, :len(vs)] = vs
-            best, _ = kernels.design_pass(aff, p, trials, False, 1, pose, _NO_SHIFT, a, r,
-                                          scale, best)
+            best, _ = kernels.design_pass(aff, self._moves, p, trials, False, 1, pose,
+                                          _NO_SHIFT, a, r, scale, best)
         design = _key({k: float(v) for k, v in zip(SEARCHED, p, strict=True)})
         X = X_LP if np.array_equal(pose, X_LP.to_array()) else Pose2(*map(float, pose))
         return design, best, X

@@ -561,13 +561,21 @@ def robust_costs_grid(segs: np.ndarray, poses: np.ndarray, angles: np.ndarray,
     return out
 
 
-def design_pass(aff: tuple, cur: np.ndarray, trials: np.ndarray, with_cur: bool, sweeps: int,
-                pose: np.ndarray, shifts: np.ndarray, angles: np.ndarray, meas: np.ndarray,
-                s: float, best: float) -> tuple[float, bool]:
-    """Compiled passes of the design coordinate search (``_design_pass``); ``aff`` = (p0, b,
-    A) of ``DesignSpace._affine``; ``cur`` and ``pose`` are updated in place."""
+def edges_moved(aff: tuple) -> np.ndarray:
+    """(parameters, edges) bool: which block edges each searched parameter moves (a nonzero
+    column of the affine map ``aff`` = (p0, b, A) at one of the edge's coordinates)."""
     p0, b, A = aff
-    moves = np.ascontiguousarray((A.reshape(b.shape[0], 4, -1) != 0.0).any(axis=1).T)
+    return np.ascontiguousarray((A.reshape(b.shape[0], 4, -1) != 0.0).any(axis=1).T)
+
+
+def design_pass(aff: tuple, moves: np.ndarray, cur: np.ndarray, trials: np.ndarray,
+                with_cur: bool, sweeps: int, pose: np.ndarray, shifts: np.ndarray,
+                angles: np.ndarray, meas: np.ndarray, s: float, best: float
+                ) -> tuple[float, bool]:
+    """Compiled passes of the design coordinate search (``_design_pass``); ``aff`` = (p0, b,
+    A) of ``DesignSpace._affine``, ``moves`` its ``edges_moved``; ``cur`` and ``pose`` are
+    updated in place."""
+    p0, b, A = aff
     f, changed = _design_pass(p0, b.ravel(), A, b.shape, moves, cur, trials, with_cur,
                               int(sweeps), pose, shifts, angles, meas, float(s), float(best))
     return float(f), bool(changed)
