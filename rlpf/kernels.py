@@ -361,7 +361,9 @@ def _sector(segs, x, y, yaw, angles, valid, margin):
 @_jit
 def _compass(segs, x0, angles, meas, s, h0, max_evals, xatol, fatol):
     """``rlpf.fit.direct_search``'s compass search (same steps, order and tests): the pose and
-    the cost evaluations used."""
+    the cost evaluations used. A trial's cost is abandoned once it cannot be the first lowest
+    below the acceptance threshold (``_pose_cost``); the beam directions are computed once
+    per trial yaw."""
     n = angles.shape[0]
     rh = np.empty(n)
     hit = np.empty(n, dtype=np.int64)
@@ -369,23 +371,51 @@ def _compass(segs, x0, angles, meas, s, h0, max_evals, xatol, fatol):
     _ranges(segs, x[0], x[1], x[2], angles, rh, hit)
     f, evals = _robust(meas, rh, s), 1
     p, best_p = np.empty(3), np.empty(3)
+    cb, sb = np.empty((3, n)), np.empty((3, n))  # at yaw, yaw + h, yaw - h
     while evals + 6 <= max_evals and h.max() > xatol:
+        for u, dyaw in ((0, 0.0), (1, h[2]), (2, -h[2])):
+            for i in range(n):
+                th = angles[i] - (x[2] + dyaw if u else x[2])
+                cb[u, i], sb[u, i] = np.cos(th), np.sin(th)
+        thr = f - fatol * 1e-3
         best = np.inf
         first = True
         for j in range(6):
             p[:] = x
             k = j % 3
             p[k] = x[k] + (1.0 if j < 3 else -1.0) * h[k]
-            _ranges(segs, p[0], p[1], p[2], angles, rh, hit)
-            cj = _robust(meas, rh, s)
+            u = 0 if k < 2 else (1 if j < 3 else 2)
+            cj = _pose_cost(segs, p[0], p[1], p[2], cb[u], sb[u], meas, s, min(best, thr))
             if first or cj < best:  # np.argmin: the first of equals
                 best, best_p[:], first = cj, p, False
         evals += 6
-        if best < f - fatol * 1e-3:
+        if best < thr:
             x[:], f = best_p, best
         else:
             h = h / 2
     return x, evals
+
+
+@_jit
+def _pose_cost(segs, x, y, yaw, cb, sb, meas, s, bound):
+    """``_robust`` of ``_ranges`` at pose (x, y, yaw), the beam directions in P given (cb, sb:
+    cos, sin of angle - yaw), the same sum in the same order, or inf once the running mean
+    reaches ``bound`` (it cannot end below)."""
+    c, sn = np.cos(yaw), np.sin(yaw)
+    ox, oy = -(c * x + sn * y), sn * x - c * y
+    n, m = cb.shape[0], segs.shape[0]
+    front, lo, hi = np.empty(m, dtype=np.int64), np.empty(m), np.empty(m)
+    mx, my, ok = _mid_direction(segs, ox, oy)
+    nf, cull = _cast_intervals(segs, ox, oy, np.ones(m, dtype=np.bool_), mx, my, front, lo, hi)
+    acc = 0.0
+    for i in range(n):
+        q, use = _beam_tan(mx, my, cb[i], sb[i])
+        rh, _ = _first_hit_tan(segs, ox, oy, cb[i], sb[i], q, cull and ok and use, front, lo,
+                               hi, nf)
+        acc += _term(meas[i], rh, s)
+        if acc / n >= bound:
+            return np.inf
+    return acc / n if n else np.nan
 
 
 @_jit
