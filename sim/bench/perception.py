@@ -313,13 +313,14 @@ def speed(quick: bool, seed: int) -> dict:
 def speed_peers(quick: bool, seed: int) -> dict:
     """The hand-written fast paths beside their library peers, same scenes (S300, the
     1200 x 800 family in an as-built world, one pallet), interleaved scene by scene: the
-    compiled casts (numba) against numpy, the batched compass search against scipy's
-    Nelder-Mead, the joint Gauss-Newton polish against scipy's least_squares. Ratio =
+    compiled kernels (numba: casts, compass search, design search, polish; ``rlpf.kernels``,
+    ``rlpf.design_kernels``) against their numpy references, the compass search against
+    scipy's Nelder-Mead, the joint Gauss-Newton polish against scipy's least_squares. Ratio =
     median time / median time of the default (a candidate that passes costs its restarts too,
     so read the times with the detections)."""
     spec = load_scanner("s300")
-    variants = {"default (compiled casts, compass)": (FinderConfig(), True),
-                "numpy casts (kernels off)": (FinderConfig(), False),
+    variants = {"default (compiled kernels, compass)": (FinderConfig(), True),
+                "numpy (kernels off: casts, searches, polish)": (FinderConfig(), False),
                 "scipy Nelder-Mead search": (FinderConfig(fit_direct_search="nelder-mead"),
                                              True),
                 "scipy least_squares polish": (FinderConfig(fit_polish="least-squares"), True)}
