@@ -114,29 +114,30 @@ def _range_rows(p0, b, A, shape, cur, keys, lo, hi, segs, x, y, yaw, a, r, scale
     ok = np.empty(n, dtype=np.bool_)
     for i in range(n):
         ok[i] = np.isfinite(rh[i]) and np.isfinite(r[i]) and abs(r[i] - rh[i]) < scale
-    cols = np.zeros((n, nk))
+    sel = np.flatnonzero(ok)  # the differences are cast on these beams only
+    a_s, nc = a[sel], sel.shape[0]
+    cols = np.zeros((nc, nk))
     f_lo, f_hi = np.empty(b.shape[0]), np.empty(b.shape[0])
-    r_lo, h_lo = np.empty(n), np.empty(n, dtype=np.int64)
-    r_hi, h_hi = np.empty(n), np.empty(n, dtype=np.int64)
+    r_lo, h_lo = np.empty(nc), np.empty(nc, dtype=np.int64)
+    r_hi, h_hi = np.empty(nc), np.empty(nc, dtype=np.int64)
+    keep = np.ones(nc, dtype=np.bool_)
     for c in range(nk):
         k = keys[c]
         v_lo, v_hi = _fd_pair(p0, b, A, cur, k, lo[k], hi[k], f_lo, f_hi)
-        _ranges(f_lo.reshape(shape), x, y, yaw, a, r_lo, h_lo)
-        _ranges(f_hi.reshape(shape), x, y, yaw, a, r_hi, h_hi)
-        for i in range(n):
-            same = h_lo[i] == hit[i] and h_hi[i] == hit[i]
-            ok[i] = ok[i] and same
+        _ranges(f_lo.reshape(shape), x, y, yaw, a_s, r_lo, h_lo)
+        _ranges(f_hi.reshape(shape), x, y, yaw, a_s, r_hi, h_hi)
+        for q in range(nc):
+            same = h_lo[q] == hit[sel[q]] and h_hi[q] == hit[sel[q]]
+            keep[q] = keep[q] and same
             if same:
-                cols[i, c] = (r_hi[i] - r_lo[i]) / (v_hi - v_lo)
-    sel = np.flatnonzero(ok)
+                cols[q, c] = (r_hi[q] - r_lo[q]) / (v_hi - v_lo)
+    sel, cols = sel[keep], cols[keep]
     J_p = np.empty((sel.shape[0], 3))
     _jacobian_rows(segs, x, y, yaw, a[sel], hit[sel], J_p)
     e = np.empty(sel.shape[0])
-    J_d = np.empty((sel.shape[0], nk))
     for q in range(sel.shape[0]):
         e[q] = r[sel[q]] - rh[sel[q]]
-        J_d[q] = cols[sel[q]]
-    return e, J_p, J_d, sel, hit[sel]
+    return e, J_p, cols, sel, hit[sel]
 
 
 @_jit
