@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlpf.kernels import _affine_outline, _jacobian_rows, _jit, _ranges, _sector
+from rlpf.kernels import _affine_outline, _corner_probes, _jacobian_rows, _jit, _ranges, _sector
 
 FD_STEP = 0.002  # m, central-difference step of the design parameters (rlpf.design.FD_STEP)
 SECTOR_MARGIN = np.radians(3.0)  # rad, rlpf.geometry.sector's default margin
@@ -27,17 +27,8 @@ def _silhouette(segs, x, y, yaw, dtheta, depth_step, sil, g, d_dp):
     (n, 2); returns n (0 when dtheta <= 0)."""
     if dtheta <= 0:
         return 0
-    c, s = np.cos(yaw), np.sin(yaw)
     m = segs.shape[0]
-    px, py, phi = np.empty(m), np.empty(m), np.empty(m)
-    for j in range(m):
-        qx, qy = segs[j, 0, 0], segs[j, 0, 1]
-        px[j], py[j] = qx * c + qy * (-s) + x, qx * s + qy * c + y
-        phi[j] = np.arctan2(py[j], px[j])
-    lo, hi = np.empty(m), np.empty(m)
-    hit = np.empty(m, dtype=np.int64)
-    _ranges(segs, x, y, yaw, phi - 1e-4, lo, hit)
-    _ranges(segs, x, y, yaw, phi + 1e-4, hi, hit)
+    px, py, phi, lo, hi = _corner_probes(segs, x, y, yaw)
     n = 0
     for j in range(m):
         rj = np.hypot(px[j], py[j])

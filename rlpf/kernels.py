@@ -485,11 +485,10 @@ def _gauss_newton(segs, a, r, x0, final_scale, dtheta, iterations):
 
 
 @_jit
-def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
-    """``rlpf.geometry.silhouette_information`` (3x3) with the beam spacing ``dtheta``."""
-    info = np.zeros((3, 3))
-    if dtheta <= 0:
-        return info
+def _corner_probes(segs, x, y, yaw):
+    """The outline's corners (the segments' first points) at pose (x, y, yaw) in L: their
+    positions px, py, bearings phi and the ranges lo, hi of beams 1e-4 rad either side (where
+    the outline steps in range: a silhouette corner)."""
     c, s = np.cos(yaw), np.sin(yaw)
     m = segs.shape[0]
     px, py, phi = np.empty(m), np.empty(m), np.empty(m)
@@ -501,6 +500,17 @@ def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
     hit = np.empty(m, dtype=np.int64)
     _ranges(segs, x, y, yaw, phi - 1e-4, lo, hit)
     _ranges(segs, x, y, yaw, phi + 1e-4, hi, hit)
+    return px, py, phi, lo, hi
+
+
+@_jit
+def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
+    """``rlpf.geometry.silhouette_information`` (3x3) with the beam spacing ``dtheta``."""
+    info = np.zeros((3, 3))
+    if dtheta <= 0:
+        return info
+    m = segs.shape[0]
+    px, py, phi, lo, hi = _corner_probes(segs, x, y, yaw)
     g = np.empty(3)
     for j in range(m):
         rj = np.hypot(px[j], py[j])
