@@ -1036,9 +1036,11 @@ class DockingOcp:
         return w_end
 
     def _vector(self, req: _Request, zg: np.ndarray, wg: np.ndarray, Tg: float) -> np.ndarray:
-        """The scaled decision vector of a guess (knot 0 replaced by the measured start)."""
+        """The scaled decision vector of a guess (knot 0 replaced by the measured start); a
+        guess on another number of knots (a refined plan's, on refine_factor x N segments) is
+        re-sampled on this program's uniform knots (linear in time)."""
         st = self.settings
-        zg = zg.copy()
+        zg, wg = resample_knots(zg, self.N), resample_knots(wg, self.N)
         zg[0, :NX], zg[0, S] = req.z0, 0.0
         x = np.zeros(self.prog.num_vars())
         x[self._zidx] = zg / self.sz
@@ -1360,6 +1362,15 @@ class DockingOcp:
     def reset_warm_start(self) -> None:
         self._last = None
         self._resume = None
+
+
+def resample_knots(v: np.ndarray, n_seg: int) -> np.ndarray:
+    """Rows of v (k + 1 uniform knots of [0, 1]) at n_seg + 1 uniform knots (linear; a copy)."""
+    v = np.asarray(v, dtype=float)
+    if len(v) == n_seg + 1:
+        return v.copy()
+    src, dst = np.linspace(0.0, 1.0, len(v)), np.linspace(0.0, 1.0, n_seg + 1)
+    return np.stack([np.interp(dst, src, col) for col in v.T], axis=1)
 
 
 def plan_summary(plan: DockingPlan) -> dict:

@@ -274,3 +274,21 @@ def test_cli_plan(tmp_path, capsys):
     assert main(["plan", "--pallet", "1,2", "--out", str(tmp_path / "x.csv")]) == 2
     assert main(["plan", "--pallet=-3,0,0", "--out", str(tmp_path / "y.csv")]) == 2
     assert not (tmp_path / "y.csv").exists()
+
+
+def test_a_guess_on_other_knots_is_resampled(spec):
+    """A guess from a plan on another number of segments (a refined plan, 2N, handed to the
+    keep-out program as its guess: held-out bench seed 2083 raised 'shape mismatch (61, 12)
+    into (31, 12)') is re-sampled on the program's knots and solved from."""
+    from docking.ocp import resample_knots
+
+    fine = DockingOcp(spec, OcpSettings(knots=24))
+    p = fine.solve([0.0, 0.0, 0.0, 0.0], Pose2(6.0, 0.4, 0.1), warm_start=False)
+    assert p.success and len(p.z) == 25
+    coarse = DockingOcp(spec, OcpSettings(knots=12))
+    q = coarse.solve([0.0, 0.0, 0.0, 0.0], Pose2(6.0, 0.4, 0.1), warm_start=False,
+                     guess=(p.z, p.w, p.T))
+    assert q.success and len(q.z) == 13
+    r = resample_knots(p.z, 12)
+    np.testing.assert_array_equal(r, p.z[::2])  # every other knot: the same rows
+    assert resample_knots(p.z, 24) is not p.z
