@@ -701,6 +701,39 @@ def test_backoff_reverses_along_the_pocket_axis_until_reachable(spec, params):
     assert ctl.GetOutputPort("command").Eval(ctx)[1] <= 0.0  # braking, held
 
 
+def test_a_backoff_stops_before_what_the_laser_saw_behind(spec, params):
+    """The back-off is not a plan: its next backoff_lookahead m reversed straight are
+    checked against the occupancy at every step (held-out bench seed 2123 reversed into a
+    box beside its path); a return there refuses obstacle_in_path, one beside it does not."""
+    from sim.closed_loop import clearance
+
+    cfg = ControllerConfig()
+    planner = FlakyPlanner(spec, params, cfg)
+    X_OP = np.array([spec.forks.tip_x + 2.0, 0.0, 0.0])
+    outcomes = {}
+    for name, p in (("behind", (-0.45 - 0.4, 0.3)), ("beside", (-0.45 - 0.4, 1.2))):
+        ctl, ctx = _controller_ctx(spec, params, planner, cfg)
+        ctl.GetInputPort("pallet_estimate").FixValue(
+            ctx, PalletEstimate(X_OP, np.diag([0.001 ** 2] * 3), stamp=0.0))
+        ctl.GetInputPort("estimated_state").FixValue(ctx, _state(u=-0.25))
+        cell = np.array([[np.floor(p[0] / clearance.CELL), np.floor(p[1] / clearance.CELL),
+                          clearance.MIN_HITS, 0.0, 1.0, p[0], p[1]]])
+        _set_status(ctl, ctx, phase="backoff", backoff_from=np.zeros(2), occupancy=cell)
+        sim = Simulator(ctl, ctx)
+        sim.AdvanceTo(0.11)
+        outcomes[name] = _status(ctl, ctx)
+        if name == "behind":  # it brakes first and refuses once at rest
+            assert outcomes[name].phase == "stop"
+            assert ctl.GetOutputPort("command").Eval(ctx)[1] > 0.0  # braking a reversing truck
+            ctl.GetInputPort("estimated_state").FixValue(ctx, _state(u=0.0))
+            sim.AdvanceTo(0.31)
+            outcomes[name] = _status(ctl, ctx)
+    st = outcomes["behind"]
+    assert st.phase == "refused" and st.refusal == "obstacle_in_path"
+    assert "backing off would hit" in st.cause()
+    assert outcomes["beside"].phase == "backoff"
+
+
 def test_no_backoff_without_time_for_another_try(spec, params):
     """A back-off is not started with less than retry_time_min of the run's timeout left
     (bench seeds 111 and 235 ended 'neither docked nor refused' in a fourth try): the
@@ -939,6 +972,45 @@ def test_clearance_occupancy_and_swept_footprint(spec):
     assert clearance.first_hit(pts, far, boxes) is None
     later = clearance.add_scan(cells, scan([pallet_face], clearance.MEMORY + 1.0), X_VL)
     assert len(clearance.obstacle_points(later, X_OP, (1.2, 0.8), np.zeros(2), 10.0)) == 0
+
+
+def test_occupancy_forgets_only_what_the_laser_sees_free(spec):
+    """A cell older than MEMORY is forgotten once a beam passes through it; out of the
+    field of view (the truck reversing past it: held-out seed 2123 backed into a box 4 s
+    after its last return) or behind a nearer return it is kept up to MEMORY_UNSEEN."""
+    from rlpf.laserscan import LaserScan
+    from sim.closed_loop import clearance
+
+    X_VL = default_X_VL(spec)
+
+    def scan(points_O, t, x_truck=0.0):  # 180 deg ahead of the truck at (x_truck, 0)
+        X_OL = Pose2(x_truck, 0.0, 0.0) @ X_VL
+        ranges = np.full(1800, np.inf)
+        p_L = X_OL.inverse() @ np.asarray(points_O, dtype=float).reshape(-1, 2)
+        ang = np.arctan2(p_L[:, 1], p_L[:, 0])
+        k = np.rint((ang + np.pi / 2) / (np.pi / 1800)).astype(int)
+        ok = (k >= 0) & (k < 1800)
+        ranges[k[ok]] = np.hypot(*p_L[ok].T)
+        return LaserScan(-np.pi / 2, np.pi / 1800, 0.05, 30.0, ranges, stamp=t,
+                         meta={"valid": True, "X_OV": np.array([x_truck, 0.0, 0.0])})
+
+    box, ahead = np.array([3.0, 1.2]), np.array([9.0, 0.0])
+    cells = clearance.empty_occupancy()
+    for t in (0.0, 0.04, 0.08):
+        cells = clearance.add_scan(cells, scan([box], t), X_VL)
+    far = (Pose2(20.0, 0.0, 0.0), (1.2, 0.8), np.zeros(2), 30.0)
+    assert len(clearance.obstacle_points(cells, *far)) == 1
+    # the truck has driven past: the box is behind the laser, out of view
+    behind = clearance.add_scan(cells, scan([ahead], clearance.MEMORY + 1.0, 4.0), X_VL)
+    assert len(clearance.obstacle_points(behind, *far)) == 1
+    gone = clearance.add_scan(cells, scan([ahead], clearance.MEMORY_UNSEEN + 1.0, 4.0), X_VL)
+    assert len(clearance.obstacle_points(gone, *far)) == 0
+    # in view, but behind a nearer return on its beam: kept; in view and seen free: forgotten
+    screen = box * 0.5 + X_VL.translation() * 0.5
+    hidden = clearance.add_scan(cells, scan([screen], clearance.MEMORY + 1.0), X_VL)
+    assert np.allclose(clearance.obstacle_points(hidden, *far), [box], atol=0.01)
+    free = clearance.add_scan(cells, scan([ahead], clearance.MEMORY + 1.0), X_VL)
+    assert len(clearance.obstacle_points(free, *far)) == 0
 
 
 def test_a_fresh_context_starts_fresh(spec, params):

@@ -126,6 +126,8 @@ class ControllerConfig:
     backoff_k_lat: float = 4.0  # 1/m^2, reversing along the pocket axis: lateral gain
     backoff_k_head: float = 4.0  # 1/m, heading gain
     backoff_speed: float = 0.25  # m/s
+    backoff_lookahead: float = 0.6  # m reversed straight whose footprint must be clear of the
+    # laser's returns (grown by obstacle_margin) at every step of a back-off; else it refuses
     max_backoffs: int = 3  # back-offs before the controller refuses (no safe approach)
     retry_time_min: float = 20.0  # s of the run's timeout left to start a back-off (a back-off,
     # an approach and an insertion took 15-25 s in bench trials); else refuse (the stop's why)

@@ -127,6 +127,8 @@ class ControllerState:
     phase_since: float = 0.0
     backoff_from: np.ndarray | None = None
     must_backoff: bool = False
+    refuse_at_rest: str = ""  # why to refuse once at rest ('' none): a stop that must not
+    # resume (a back-off blocked behind the truck)
     last_cold: float = -np.inf  # s, sim time of the last cold attempt without a plan
     cold_failures: int = 0  # consecutive failed cold plans without a running plan
     track_error: float = 0.0  # m, front axle to the running plan's path
@@ -351,7 +353,10 @@ class DockingController(LeafSystem):
             self._refuse(s, t, Refusal.TARGET_NOT_FOUND, "no detection of the target at its "
                          "prior pose")
             return
-        if s.must_backoff:
+        if s.refuse_at_rest:
+            if at_rest:
+                self._refuse(s, t, Refusal(s.stop_reason), s.refuse_at_rest)
+        elif s.must_backoff:
             if at_rest:
                 self._start_backoff(s, z, t, "backing off to try again")
         elif at_rest and abs(z[DELTA]) < 0.05 and s.ambiguous == 0 and (
@@ -370,6 +375,11 @@ class DockingController(LeafSystem):
             self._start_backoff(s, z, t, "not safe to enter: backing off")
 
     def _on_backoff(self, s: ControllerState, z: np.ndarray, t: float) -> None:
+        hit = self._reverse_blocked(s, z)
+        if hit:  # (brake, then refuse at rest: a refusal is a stop)
+            s.must_backoff, s.refuse_at_rest = False, f"backing off would hit {hit}"
+            self._stop(s, t, Refusal.OBSTACLE_IN_PATH, s.refuse_at_rest)
+            return
         done = self._backoff_done(s, z)
         if done:
             s.must_backoff = False
@@ -660,6 +670,23 @@ class DockingController(LeafSystem):
         s.retries += 1
         s.backoff_from = z[[X, Y]].copy()
         self._set_phase(s, Phase.BACKOFF, t, why)
+
+    def _reverse_blocked(self, s: ControllerState, z: np.ndarray) -> str:
+        """What the laser saw (the occupancy) inside the footprint, grown by
+        ``obstacle_margin``, of the next ``backoff_lookahead`` m reversed straight from the
+        truck's pose ('' when clear): the back-off is not a plan, nothing else checks it
+        (held-out bench seed 2123 reversed into a box beside its path)."""
+        X_OV = Pose2(z[X], z[Y], z[PSI])
+        back = X_OV @ Pose2(-self.cfg.backoff_lookahead, 0.0, 0.0)
+        poses = clearance.swept_poses(None, 0.0, X_OV, back, step=0.05)
+        pts = self.obstacle_points(s, Pose2.from_array(s.X_OP), z,
+                                   self.cfg.backoff_lookahead + 4.0)
+        hit = clearance.first_hit(pts, poses, self.boxes)
+        if hit is None:
+            return ""
+        k, part, p = hit
+        return (f"a laser return at ({p[0]:.2f}, {p[1]:.2f}) m in O with its {part} "
+                f"{k * 0.05:.2f} m back")
 
     def _backoff_done(self, s: ControllerState, z: np.ndarray) -> str:
         """Why the back-off may end ('' while it must go on): driven at least
