@@ -13,36 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlpf.kernels import _affine_outline, _corner_probes, _jacobian_rows, _jit, _ranges, _sector
+from rlpf.kernels import _affine_outline, _jacobian_rows, _jit, _ranges, _sector, _silhouette
 
 FD_STEP = 0.002  # m, central-difference step of the design parameters (rlpf.design.FD_STEP)
 SECTOR_MARGIN = np.radians(3.0)  # rad, rlpf.geometry.sector's default margin
 DEPTH_STEP = 0.05  # m, rlpf.geometry.silhouette_corners' default depth step
-
-
-@_jit
-def _silhouette(segs, x, y, yaw, dtheta, depth_step, sil, g, d_dp):
-    """``rlpf.geometry.silhouette_corners``: indices of the silhouette corners into sil, the
-    bearing gradients on the pose into g (n, 3) and on the corner's position in L into d_dp
-    (n, 2); returns n (0 when dtheta <= 0)."""
-    if dtheta <= 0:
-        return 0
-    m = segs.shape[0]
-    px, py, phi, lo, hi = _corner_probes(segs, x, y, yaw)
-    n = 0
-    for j in range(m):
-        rj = np.hypot(px[j], py[j])
-        near, far = min(lo[j], hi[j]), max(lo[j], hi[j])
-        if not (abs(near - rj) < 1e-3 and far > rj + depth_step):
-            continue
-        r2 = rj ** 2
-        qx, qy = px[j] - x, py[j] - y
-        sil[n] = j
-        d_dp[n, 0], d_dp[n, 1] = -py[j] / r2, px[j] / r2
-        g[n, 0], g[n, 1] = d_dp[n, 0], d_dp[n, 1]
-        g[n, 2] = (py[j] * qy + px[j] * qx) / r2
-        n += 1
-    return n
 
 
 @_jit

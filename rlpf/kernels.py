@@ -504,14 +504,15 @@ def _corner_probes(segs, x, y, yaw):
 
 
 @_jit
-def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
-    """``rlpf.geometry.silhouette_information`` (3x3) with the beam spacing ``dtheta``."""
-    info = np.zeros((3, 3))
+def _silhouette(segs, x, y, yaw, dtheta, depth_step, sil, g, d_dp):
+    """``rlpf.geometry.silhouette_corners``: indices of the silhouette corners into sil, the
+    bearing gradients on the pose into g (n, 3) and on the corner's position in L into d_dp
+    (n, 2); returns n (0 when dtheta <= 0)."""
     if dtheta <= 0:
-        return info
+        return 0
     m = segs.shape[0]
     px, py, phi, lo, hi = _corner_probes(segs, x, y, yaw)
-    g = np.empty(3)
+    n = 0
     for j in range(m):
         rj = np.hypot(px[j], py[j])
         near, far = min(lo[j], hi[j]), max(lo[j], hi[j])
@@ -519,11 +520,28 @@ def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
             continue
         r2 = rj ** 2
         qx, qy = px[j] - x, py[j] - y
-        g[0], g[1] = -py[j] / r2, px[j] / r2
-        g[2] = (py[j] * qy + px[j] * qx) / r2
+        sil[n] = j
+        d_dp[n, 0], d_dp[n, 1] = -py[j] / r2, px[j] / r2
+        g[n, 0], g[n, 1] = d_dp[n, 0], d_dp[n, 1]
+        g[n, 2] = (py[j] * qy + px[j] * qx) / r2
+        n += 1
+    return n
+
+
+@_jit
+def _silhouette_information(segs, x, y, yaw, dtheta, depth_step):
+    """``rlpf.geometry.silhouette_information`` (3x3) with the beam spacing ``dtheta``: the
+    bearing gradients of the silhouette corners (:func:`_silhouette`), summed as g g'."""
+    info = np.zeros((3, 3))
+    if dtheta <= 0:
+        return info
+    m = segs.shape[0]
+    sil, g, d_dp = np.empty(m, dtype=np.int64), np.empty((m, 3)), np.empty((m, 2))
+    n = _silhouette(segs, x, y, yaw, dtheta, depth_step, sil, g, d_dp)
+    for j in range(n):
         for u in range(3):
             for v in range(3):
-                info[u, v] += g[u] * g[v]
+                info[u, v] += g[j, u] * g[j, v]
     return info * (12.0 / dtheta ** 2)
 
 
