@@ -704,14 +704,18 @@ def test_backoff_reverses_along_the_pocket_axis_until_reachable(spec, params):
 def test_a_backoff_stops_before_what_the_laser_saw_behind(spec, params):
     """The back-off is not a plan: its next backoff_lookahead m reversed straight are
     checked against the occupancy at every step (held-out bench seed 2123 reversed into a
-    box beside its path); a return there refuses obstacle_in_path, one beside it does not."""
+    box beside its path); a return there refuses obstacle_in_path, one beside it does not,
+    nor one already within the margin of the body that the sweep does not reach."""
     from sim.closed_loop import clearance
 
     cfg = ControllerConfig()
     planner = FlakyPlanner(spec, params, cfg)
     X_OP = np.array([spec.forks.tip_x + 2.0, 0.0, 0.0])
     outcomes = {}
-    for name, p in (("behind", (-0.45 - 0.4, 0.3)), ("beside", (-0.45 - 0.4, 1.2))):
+    # behind: the reversing body reaches it; beside: clear; alongside: within the margin of
+    # the body where it stands (it came that close, bench seed 208), not on its way back
+    for name, p in (("behind", (-0.45 - 0.4, 0.3)), ("beside", (-0.45 - 0.4, 1.2)),
+                    ("alongside", (0.5, 0.53 + 0.03))):
         ctl, ctx = _controller_ctx(spec, params, planner, cfg)
         ctl.GetInputPort("pallet_estimate").FixValue(
             ctx, PalletEstimate(X_OP, np.diag([0.001 ** 2] * 3), stamp=0.0))
@@ -731,7 +735,7 @@ def test_a_backoff_stops_before_what_the_laser_saw_behind(spec, params):
     st = outcomes["behind"]
     assert st.phase == "refused" and st.refusal == "obstacle_in_path"
     assert "backing off would hit" in st.cause()
-    assert outcomes["beside"].phase == "backoff"
+    assert outcomes["beside"].phase == "backoff" and outcomes["alongside"].phase == "backoff"
 
 
 def test_no_backoff_without_time_for_another_try(spec, params):

@@ -133,6 +133,15 @@ def obstacle_points(cells: np.ndarray, X_OP: Pose2, size: tuple[float, float],
     return p[~on_target]
 
 
+def held(points: np.ndarray, pose: np.ndarray, boxes: list[tuple[str, np.ndarray]]) -> np.ndarray:
+    """Which of ``points`` (m, 2, in O) the footprint ``boxes`` at ``pose`` (x, y, yaw) holds."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = np.asarray(points, dtype=float).reshape(-1, 2) - np.asarray(pose[:2], dtype=float)
+    xv, yv = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    return np.any([(xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
+                   for _, (x0, x1, y0, y1) in boxes], axis=0)
+
+
 def first_hit(points: np.ndarray, poses: np.ndarray,
               boxes: list[tuple[str, np.ndarray]]) -> tuple[int, str, np.ndarray] | None:
     """(pose index, part, point) of the first pose (n, 3: x, y, yaw in O) whose footprint

@@ -205,6 +205,7 @@ class DockingController(LeafSystem):
         self.X_VL = X_VL if X_VL is not None else Pose2(spec.forks.heel_x - 0.04, 0.0, 0.0)
         self.target_size = target_size
         self.boxes = clearance.footprint_boxes(spec, cfg.obstacle_margin)
+        self.bare_boxes = clearance.footprint_boxes(spec, 0.0)
         self._z_port = self.DeclareVectorInputPort("estimated_state", NX)
         self._est_port = self.DeclareAbstractInputPort(
             "pallet_estimate", AbstractValue.Make(PalletEstimate(np.zeros(3), np.eye(3))))
@@ -675,13 +676,18 @@ class DockingController(LeafSystem):
         """What the laser saw (the occupancy) inside the footprint, grown by
         ``obstacle_margin``, of the next ``backoff_lookahead`` m reversed straight from the
         truck's pose ('' when clear): the back-off is not a plan, nothing else checks it
-        (held-out bench seed 2123 reversed into a box beside its path)."""
+        (held-out bench seed 2123 reversed into a box beside its path). A return already
+        within the margin where the truck is (it came that close) counts only if the sweep
+        reaches it with the footprint itself (bench seed 208: a post beside the body)."""
         X_OV = Pose2(z[X], z[Y], z[PSI])
         back = X_OV @ Pose2(-self.cfg.backoff_lookahead, 0.0, 0.0)
         poses = clearance.swept_poses(None, 0.0, X_OV, back, step=0.05)
         pts = self.obstacle_points(s, Pose2.from_array(s.X_OP), z,
                                    self.cfg.backoff_lookahead + 4.0)
-        hit = clearance.first_hit(pts, poses, self.boxes)
+        near = clearance.held(pts, poses[0], self.boxes) if len(pts) else np.zeros(0, bool)
+        hit = clearance.first_hit(pts[~near], poses, self.boxes) if (~near).any() else None
+        if hit is None and near.any():
+            hit = clearance.first_hit(pts[near], poses, self.bare_boxes)
         if hit is None:
             return ""
         k, part, p = hit
