@@ -487,8 +487,8 @@ def _gauss_newton(segs, a, r, x0, final_scale, dtheta, iterations):
 @_jit
 def _corner_probes(segs, x, y, yaw):
     """The outline's corners (the segments' first points) at pose (x, y, yaw) in L: their
-    positions px, py, bearings phi and the ranges lo, hi of beams 1e-4 rad either side (where
-    the outline steps in range: a silhouette corner)."""
+    positions px, py and the ranges lo, hi of beams 1e-4 rad either side of their bearings
+    (where the outline steps in range: a silhouette corner)."""
     c, s = np.cos(yaw), np.sin(yaw)
     m = segs.shape[0]
     px, py, phi = np.empty(m), np.empty(m), np.empty(m)
@@ -500,7 +500,7 @@ def _corner_probes(segs, x, y, yaw):
     hit = np.empty(m, dtype=np.int64)
     _ranges(segs, x, y, yaw, phi - 1e-4, lo, hit)
     _ranges(segs, x, y, yaw, phi + 1e-4, hi, hit)
-    return px, py, phi, lo, hi
+    return px, py, lo, hi
 
 
 @_jit
@@ -511,7 +511,7 @@ def _silhouette(segs, x, y, yaw, dtheta, depth_step, sil, g, d_dp):
     if dtheta <= 0:
         return 0
     m = segs.shape[0]
-    px, py, phi, lo, hi = _corner_probes(segs, x, y, yaw)
+    px, py, lo, hi = _corner_probes(segs, x, y, yaw)
     n = 0
     for j in range(m):
         rj = np.hypot(px[j], py[j])

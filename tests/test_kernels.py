@@ -118,17 +118,23 @@ def test_culled_cast_equals_numpy_near_and_wide(X):
     assert np.array_equal(r1, r2) and np.array_equal(h1, h2) and np.isfinite(r1).sum() > 20
 
 
+def _design_case(seed: int, half_fov_deg: float):
+    """(rng, ranges of the family, a pose X, a true design, beam angles, noise-free ranges) of
+    a random family pallet seen from the origin (the same draws in the same order)."""
+    rng = np.random.default_rng(seed)
+    rg = SPACE.family.family.ranges
+    X = Pose2(rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+    true = {k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED}
+    a = np.radians(np.arange(-half_fov_deg, half_fov_deg, 0.5))
+    return rng, rg, X, true, a, predicted_ranges_numpy(SPACE.segments(_key(true)), X, a)[0]
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_compiled_design_search_equals_reference(seed):
     """The compiled coordinate search of the design (``_estimate_compiled``: one call per pass
     over the parameters, costs abandoned once they cannot win) returns the reference's design,
     cost and pose exactly (the reference's batched costs are the compiled ones too)."""
-    rng = np.random.default_rng(300 + seed)
-    rg = SPACE.family.family.ranges
-    X = Pose2(rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
-    true = {k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED}
-    a = np.radians(np.arange(-60.0, 60.0, 0.5))
-    r = predicted_ranges_numpy(SPACE.segments(_key(true)), X, a)[0]
+    rng, rg, X, true, a, r = _design_case(300 + seed, 60.0)
     r = np.where(np.isfinite(r), r, 6.0) + rng.normal(0.0, 0.01, len(a))
     X0 = X @ Pose2(rng.normal(0, 0.01), rng.normal(0, 0.02), rng.normal(0, 0.01))
     cur = {k: rg[k].nominal for k in SEARCHED}
@@ -148,12 +154,7 @@ def test_compiled_polish_equals_reference(seed):
     rounding, on a scan with no-returns and ignored beams."""
     from rlpf.design import polish, polish_reference
 
-    rng = np.random.default_rng(500 + seed)
-    rg = SPACE.family.family.ranges
-    X = Pose2(rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
-    true = {k: float(rng.uniform(rg[k].lo, rg[k].hi)) for k in SEARCHED}
-    a = np.radians(np.arange(-135.0, 135.0, 0.5))
-    r = predicted_ranges_numpy(SPACE.segments(_key(true)), X, a)[0]
+    rng, rg, X, true, a, r = _design_case(500 + seed, 135.0)
     r = np.where(np.isfinite(r), r, np.where(rng.random(len(a)) < 0.5, 6.0, np.inf))
     r = r + rng.normal(0.0, 0.01, len(a))
     r[rng.random(len(a)) < 0.02] = np.nan

@@ -2,9 +2,9 @@
 the check of a plan's swept footprint against it.
 
 Every scan's returns go into O through the odometry pose at the scan's time (X_OL = X_OV *
-X_VL) and are kept as occupied cells of ``CELL`` m (at most ``MAX_CELLS``, the newest kept), each at
-its returns' centroid:
-what the laser saw beside the path stays known after it has left the laser's view. A cell is
+X_VL) and are kept as occupied cells of ``CELL`` m (at most ``MAX_CELLS``, the newest kept),
+each at its returns' centroid: what the laser saw beside the path stays known after it has
+left the laser's view (until a beam passes through it, or MEMORY_UNSEEN). A cell is
 occupied once returns fell in it in ``MIN_HITS`` scans: a laser's mixed pixels (a beam
 grazing an edge returns a range between the edge and the background: seen here 1 m behind a
 pallet's rear blocks, in single scans) do not block a plan. A plan is
@@ -133,13 +133,23 @@ def obstacle_points(cells: np.ndarray, X_OP: Pose2, size: tuple[float, float],
     return p[~on_target]
 
 
+def _inside(points: np.ndarray, poses: np.ndarray,
+            boxes: list[tuple[str, np.ndarray]]) -> np.ndarray:
+    """(boxes, poses, points) whether each footprint box at each pose (n, 3: x, y, yaw in O)
+    holds each point (m, 2): every pose against every point at once, the same arithmetic as
+    one pose at a time."""
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    dx = points[None, :, 0] - poses[:, 0, None]
+    dy = points[None, :, 1] - poses[:, 1, None]
+    xv, yv = c * dx + s * dy, -s * dx + c * dy
+    return np.stack([(xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
+                     for _, (x0, x1, y0, y1) in boxes])
+
+
 def held(points: np.ndarray, pose: np.ndarray, boxes: list[tuple[str, np.ndarray]]) -> np.ndarray:
     """Which of ``points`` (m, 2, in O) the footprint ``boxes`` at ``pose`` (x, y, yaw) holds."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    d = np.asarray(points, dtype=float).reshape(-1, 2) - np.asarray(pose[:2], dtype=float)
-    xv, yv = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-    return np.any([(xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
-                   for _, (x0, x1, y0, y1) in boxes], axis=0)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return _inside(pts, np.asarray(pose, dtype=float).reshape(1, 3), boxes)[:, 0].any(axis=0)
 
 
 def first_hit(points: np.ndarray, poses: np.ndarray,
@@ -148,14 +158,7 @@ def first_hit(points: np.ndarray, poses: np.ndarray,
     ``boxes`` holds one of ``points``, or None."""
     if not len(points) or not len(poses):
         return None
-    # every pose against every point at once (n poses x m points), the same arithmetic as
-    # one pose at a time
-    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    dx = points[None, :, 0] - poses[:, 0, None]
-    dy = points[None, :, 1] - poses[:, 1, None]
-    xv, yv = c * dx + s * dy, -s * dx + c * dy
-    inside = np.stack([(xv > x0) & (xv < x1) & (yv > y0) & (yv < y1)
-                       for _, (x0, x1, y0, y1) in boxes])  # (boxes, poses, points)
+    inside = _inside(points, poses, boxes)  # (boxes, poses, points)
     hit = inside.any(axis=2)  # (boxes, poses)
     poses_hit = np.flatnonzero(hit.any(axis=0))
     if not len(poses_hit):

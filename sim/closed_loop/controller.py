@@ -684,7 +684,7 @@ class DockingController(LeafSystem):
         poses = clearance.swept_poses(None, 0.0, X_OV, back, step=0.05)
         pts = self.obstacle_points(s, Pose2.from_array(s.X_OP), z,
                                    self.cfg.backoff_lookahead + 4.0)
-        near = clearance.held(pts, poses[0], self.boxes) if len(pts) else np.zeros(0, bool)
+        near = clearance.held(pts, poses[0], self.boxes)
         hit = clearance.first_hit(pts[~near], poses, self.boxes) if (~near).any() else None
         if hit is None and near.any():
             hit = clearance.first_hit(pts[near], poses, self.bare_boxes)
