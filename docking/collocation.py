@@ -37,6 +37,7 @@ from docking.dynamics import (
     vehicle_dynamics,
 )
 from docking.scalar import Jet
+from models.jit import jit
 
 NZ = NX + 1  # collocation state: the vehicle state and the travelled distance s
 NY = NX + NU  # arguments of f: 11 states and 2 inputs
@@ -45,6 +46,7 @@ NKV = NZ + NU  # variables of one knot: z (12) and w (2)
 Y_IN_KNOT = np.r_[np.arange(NX), NZ + np.arange(NU)]
 _FD_STEP = 1e-6  # relative forward-difference step of the contracted Hessians
 _HESS_DIRS = np.r_[np.arange(PSI, DELTA + 1), NX + FX]  # psi ... delta, fx
+_jit = jit(always=True, error_model="numpy")
 
 
 @functools.lru_cache(maxsize=64)
@@ -197,75 +199,176 @@ class HermiteSimpson:
         d = hs_defect(z[:-1], z[1:], f[:-1], fc, f[1:], b)
         if not jac:
             return {"d": d}
-        out = {"d": d, "f": f, "A": A, "fc": fc, "Ac": Ac, "T": T,
-               "y": np.concatenate([z[:, :NX], w], axis=1),
-               "yc": np.concatenate([zc[:, :NX], wc], axis=1)}
         n = z.shape[0] - 1  # segments given (all N, or a chunk of them)
-        # yc = (zc[:11], wc) as a function of y_k and y_k+1: Jc0, Jc1 (N, 13, 13)
-        eye = np.eye(NY)
-        Jc0 = np.broadcast_to(0.5 * eye, (n, NY, NY)).copy()
-        Jc1 = Jc0.copy()
-        Jc0[:, :NX, :] += a * A[:-1, :NX, :]
-        Jc1[:, :NX, :] -= a * A[1:, :NX, :]
-        vT = np.zeros((n, NY))  # dyc/dT
-        vT[:, :NX] = (h / 8.0) * (f[:-1, :NX] - f[1:, :NX])
-        D0 = np.zeros((n, NZ, NKV))
-        D1 = np.zeros((n, NZ, NKV))
-        D0[:, :, Y_IN_KNOT] = -b * (A[:-1] + 4.0 * Ac @ Jc0)
-        D1[:, :, Y_IN_KNOT] = -b * (A[1:] + 4.0 * Ac @ Jc1)
-        D0[:, :, :NZ] -= np.eye(NZ)
-        D1[:, :, :NZ] += np.eye(NZ)
-        DT = -(h / 6.0) * (f[:-1] + 4.0 * fc + f[1:]) - 4.0 * b * np.einsum("kij,kj->ki", Ac, vT)
-        out.update(D0=D0, D1=D1, DT=DT, Jc0=Jc0, Jc1=Jc1, vT=vT)
-        return out
+        D0, D1 = np.empty((n, NZ, NKV)), np.empty((n, NZ, NKV))
+        DT, vT = np.empty((n, NZ)), np.empty((n, NY))
+        Jc0, Jc1 = np.empty((n, NY, NY)), np.empty((n, NY, NY))
+        _defect_jacobians(f, A, fc, Ac, float(T), h, D0, D1, DT, Jc0, Jc1, vT)
+        return {"d": d, "f": f, "A": A, "fc": fc, "Ac": Ac, "T": T,
+                "y": np.concatenate([z[:, :NX], w], axis=1),
+                "yc": np.concatenate([zc[:, :NX], wc], axis=1),
+                "D0": D0, "D1": D1, "DT": DT, "Jc0": Jc0, "Jc1": Jc1, "vT": vT}
 
     def lagrangian_hessian(self, ev: dict, lam: np.ndarray):
         """Hessian of sum_k lam_k' d_k (physical), from an :meth:`evaluate` result with ``jac``.
 
         Returns ``Hkk`` (N+1, 14, 14) the knot diagonal blocks, ``Hk1`` (N, 14, 14) the blocks
         (knot k, knot k+1), ``HkT`` (N+1, 14) the cross terms with T and ``HTT`` (float)."""
-        n, h, p = self.N, self.h, self.params
-        T, A, Ac = ev["T"], ev["A"], ev["Ac"]
-        Jc0, Jc1, vT = ev["Jc0"], ev["Jc1"], ev["vT"]
-        a, b = T * h / 8.0, T * h / 6.0
-        bp, ap = h / 6.0, h / 8.0  # db/dT, da/dT
-        gphi = np.einsum("kij,ki->kj", Ac, lam)  # grad of lam' f at the midpoints (N, 13)
-        gpad = np.zeros((n, NZ))
-        gpad[:, :NX] = gphi[:, :NX]
-        # knot weights: -b lam from the f_k terms, +-4ab g through zc's dependence on f_k, f_k+1
-        omega = np.zeros((n + 1, NZ))
-        omega[:-1] += -b * lam - 4.0 * a * b * gpad
-        omega[1:] += -b * lam + 4.0 * a * b * gpad
+        n, h = self.N, self.h
+        lam = np.ascontiguousarray(lam, dtype=float)
+        gphi = np.empty((n, NY))
+        omega = np.empty((2 * n + 1, NZ))
+        _hessian_weights(ev["Ac"], lam, float(ev["T"]), h, gphi, omega)
         y = np.concatenate([ev["y"], ev["yc"]], axis=0)
-        Hall = contracted_hessian(y, np.concatenate([omega, -4.0 * b * lam], axis=0), p)
-        Hy = Hall[:n + 1]
-        Mc = Hall[n + 1:]  # Hessian of -4 b lam' f(yc) in yc
-        Jc0t, Jc1t = Jc0.transpose(0, 2, 1), Jc1.transpose(0, 2, 1)
-        H00 = Jc0t @ Mc @ Jc0
-        H01 = Jc0t @ Mc @ Jc1
-        H11 = Jc1t @ Mc @ Jc1
-        Hy[:-1] += H00
-        Hy[1:] += H11
-        Hkk = np.zeros((n + 1, NKV, NKV))
-        Hkk[:, Y_IN_KNOT[:, None], Y_IN_KNOT[None, :]] = Hy
-        Hk1 = np.zeros((n, NKV, NKV))
-        Hk1[:, Y_IN_KNOT[:, None], Y_IN_KNOT[None, :]] = H01
-        # cross terms with T
-        Mv = np.einsum("kij,kj->ki", Mc, vT)
-        lamA0 = np.einsum("ki,kij->kj", lam, A[:-1])
-        lamA1 = np.einsum("ki,kij->kj", lam, A[1:])
-        gA0 = np.einsum("ki,kij->kj", gphi[:, :NX], A[:-1, :NX, :])
-        gA1 = np.einsum("ki,kij->kj", gphi[:, :NX], A[1:, :NX, :])
-        t0 = (-bp * lamA0 - 4.0 * bp * np.einsum("kji,kj->ki", Jc0, gphi)
-              - 4.0 * b * ap * gA0 + np.einsum("kji,kj->ki", Jc0, Mv))
-        t1 = (-bp * lamA1 - 4.0 * bp * np.einsum("kji,kj->ki", Jc1, gphi)
-              + 4.0 * b * ap * gA1 + np.einsum("kji,kj->ki", Jc1, Mv))
-        HkT = np.zeros((n + 1, NKV))
-        HkT[:-1, Y_IN_KNOT] += t0
-        HkT[1:, Y_IN_KNOT] += t1
-        HTT = float(np.sum(-8.0 * bp * np.einsum("ki,ki->k", gphi, vT)
-                           + np.einsum("ki,ki->k", vT, Mv)))
+        Hall = contracted_hessian(y, omega, self.params)
+        Hkk, Hk1 = np.empty((n + 1, NKV, NKV)), np.empty((n, NKV, NKV))
+        HkT = np.empty((n + 1, NKV))
+        HTT = _hessian_blocks(Hall, ev["A"], ev["Jc0"], ev["Jc1"], ev["vT"], lam, gphi,
+                              float(ev["T"]), h, Hkk, Hk1, HkT)
         return Hkk, Hk1, HkT, HTT
+
+
+# --- the chain rule of the defects' derivatives (compiled loops over the segments) --------------
+@_jit
+def _defect_jacobians(f, A, fc, Ac, T, h, D0, D1, DT, Jc0, Jc1, vT):
+    """Fill D0, D1 (n, 12, 14), DT (n, 12) and the midpoint's Jacobians Jc0, Jc1 (n, 13, 13)
+    (yc = (zc[:11], wc) in y_k, y_k+1) and vT = dyc/dT (n, 13), from f, A = df/dy at the knots
+    (n+1) and fc, Ac at the midpoints (n) of segments of zeta step h (a = T h / 8, b = T h / 6):
+    dd_k/dy_k = -b (A_k + 4 Ac_k Jc0_k) - [I 0], dd_k/dy_k+1 = -b (A_k+1 + 4 Ac_k Jc1_k) + [I 0],
+    dd_k/dT = -(h / 6) (f_k + 4 fc_k + f_k+1) - 4 b Ac_k vT_k."""
+    n = Ac.shape[0]
+    a, b = T * h / 8.0, T * h / 6.0
+    for k in range(n):
+        for i in range(NY):
+            for j in range(NY):
+                e = 0.5 if i == j else 0.0
+                if i < NX:
+                    Jc0[k, i, j] = e + a * A[k, i, j]
+                    Jc1[k, i, j] = e - a * A[k + 1, i, j]
+                else:
+                    Jc0[k, i, j] = e
+                    Jc1[k, i, j] = e
+            vT[k, i] = (h / 8.0) * (f[k, i] - f[k + 1, i]) if i < NX else 0.0
+        for i in range(NZ):
+            s_t = 0.0
+            for q in range(NY):
+                s_t += Ac[k, i, q] * vT[k, q]
+            DT[k, i] = -(h / 6.0) * (f[k, i] + 4.0 * fc[k, i] + f[k + 1, i]) - 4.0 * b * s_t
+            for j in range(NY):
+                s0 = 0.0
+                s1 = 0.0
+                for q in range(NY):
+                    s0 += Ac[k, i, q] * Jc0[k, q, j]
+                    s1 += Ac[k, i, q] * Jc1[k, q, j]
+                jk = j if j < NX else j + 1  # the knot variable of argument j
+                D0[k, i, jk] = -b * (A[k, i, j] + 4.0 * s0)
+                D1[k, i, jk] = -b * (A[k + 1, i, j] + 4.0 * s1)
+            D0[k, i, NX] = 0.0  # (f does not depend on s)
+            D1[k, i, NX] = 0.0
+            D0[k, i, i] -= 1.0
+            D1[k, i, i] += 1.0
+
+
+@_jit
+def _hessian_weights(Ac, lam, T, h, gphi, omega):
+    """gphi (n, 13) = Ac_k' lam_k, the gradient of lam' f at the midpoints; omega (2n+1, 12)
+    the weights of the contracted Hessians: at the knots -b lam -+ 4 a b gphi through zc's
+    dependence on f_k, f_k+1 (both segments of a knot summed); at the midpoints -4 b lam."""
+    n = Ac.shape[0]
+    a, b = T * h / 8.0, T * h / 6.0
+    omega[:] = 0.0
+    for k in range(n):
+        for j in range(NY):
+            s = 0.0
+            for i in range(NZ):
+                s += Ac[k, i, j] * lam[k, i]
+            gphi[k, j] = s
+        for i in range(NZ):
+            g = 4.0 * a * b * gphi[k, i] if i < NX else 0.0
+            omega[k, i] += -b * lam[k, i] - g
+            omega[k + 1, i] += -b * lam[k, i] + g
+            omega[n + 1 + k, i] = -4.0 * b * lam[k, i]
+
+
+@_jit
+def _hessian_blocks(Hall, A, Jc0, Jc1, vT, lam, gphi, T, h, Hkk, Hk1, HkT):
+    """The knot blocks Hkk (n+1, 14, 14), the (k, k+1) blocks Hk1 (n, 14, 14), the T cross
+    terms HkT (n+1, 14); returns HTT. Hall (2n+1, 13, 13): the contracted Hessians at the
+    knots, then Mc at the midpoints (of -4 b lam' f(yc)), chained through Jc0, Jc1 and vT."""
+    n = Jc0.shape[0]
+    b = T * h / 6.0
+    bp, ap = h / 6.0, h / 8.0  # db/dT, da/dT
+    Hkk[:] = 0.0
+    Hk1[:] = 0.0
+    HkT[:] = 0.0
+    MJ0 = np.empty((NY, NY))
+    MJ1 = np.empty((NY, NY))
+    Mv = np.empty(NY)
+    for k in range(n + 1):
+        for i in range(NY):
+            for j in range(NY):
+                Hkk[k, _knot(i), _knot(j)] = Hall[k, i, j]
+    htt = 0.0
+    for k in range(n):
+        Mc = Hall[n + 1 + k]
+        for i in range(NY):
+            mv = 0.0
+            for j in range(NY):
+                s0 = 0.0
+                s1 = 0.0
+                for q in range(NY):
+                    s0 += Mc[i, q] * Jc0[k, q, j]
+                    s1 += Mc[i, q] * Jc1[k, q, j]
+                MJ0[i, j] = s0
+                MJ1[i, j] = s1
+                mv += Mc[i, j] * vT[k, j]
+            Mv[i] = mv
+        for i in range(NY):
+            ki = _knot(i)
+            for j in range(NY):
+                kj = _knot(j)
+                h00 = 0.0
+                h01 = 0.0
+                h11 = 0.0
+                for q in range(NY):
+                    h00 += Jc0[k, q, i] * MJ0[q, j]
+                    h01 += Jc0[k, q, i] * MJ1[q, j]
+                    h11 += Jc1[k, q, i] * MJ1[q, j]
+                Hkk[k, ki, kj] += h00
+                Hkk[k + 1, ki, kj] += h11
+                Hk1[k, ki, kj] = h01
+        for j in range(NY):
+            la0 = 0.0
+            la1 = 0.0
+            for i in range(NZ):
+                la0 += lam[k, i] * A[k, i, j]
+                la1 += lam[k, i] * A[k + 1, i, j]
+            ga0 = 0.0
+            ga1 = 0.0
+            jg0 = 0.0
+            jg1 = 0.0
+            jm0 = 0.0
+            jm1 = 0.0
+            for i in range(NY):
+                if i < NX:
+                    ga0 += gphi[k, i] * A[k, i, j]
+                    ga1 += gphi[k, i] * A[k + 1, i, j]
+                jg0 += Jc0[k, i, j] * gphi[k, i]
+                jg1 += Jc1[k, i, j] * gphi[k, i]
+                jm0 += Jc0[k, i, j] * Mv[i]
+                jm1 += Jc1[k, i, j] * Mv[i]
+            kj = _knot(j)
+            HkT[k, kj] += -bp * la0 - 4.0 * bp * jg0 - 4.0 * b * ap * ga0 + jm0
+            HkT[k + 1, kj] += -bp * la1 - 4.0 * bp * jg1 + 4.0 * b * ap * ga1 + jm1
+        for i in range(NY):
+            htt += -8.0 * bp * gphi[k, i] * vT[k, i] + vT[k, i] * Mv[i]
+    return htt
+
+
+@_jit
+def _knot(j):
+    """The knot variable (0..13) of argument j (0..12) of f: s (11) is not one."""
+    return j if j < NX else j + 1
 
 
 __all__ = ["NKV", "NY", "NZ", "HermiteSimpson", "contracted_hessian", "contracted_hessian_fd",

@@ -784,7 +784,9 @@ class DockingOcp:
                     warm_start: bool = True,
                     guess: tuple[np.ndarray, np.ndarray, float] | None = None,
                     options: SolveOptions | None = None) -> DockingPlan:
-        """One solve of :meth:`solve` with the keep-out slots chosen on its first guess."""
+        """One solve of :meth:`solve` with the keep-out slots chosen on its first guess (its
+        times count the warm start's guess and the slots' selection too)."""
+        t_in, c_in = time.perf_counter(), time.process_time()
         z0 = self.full_start(start)
         try:
             pal = pallet if isinstance(pallet, Pose2) else Pose2.from_array(pallet)
@@ -821,6 +823,17 @@ class DockingOcp:
             x0 = self._kinematic_vector(req, st.cold_guess_speeds[0])
         kinematic = None if guess is not None or warm else st.cold_guess_speeds
         self._select_keepout(x0)
+        prep = (time.perf_counter() - t_in, time.process_time() - c_in)
+        plan = self._solve_request(opts, req, x0, kinematic)
+        plan.solve_time += prep[0]
+        plan.cpu_time += prep[1]
+        return plan
+
+    def _solve_request(self, opts: SolveOptions, req: _Request, x0: np.ndarray,
+                       kinematic) -> DockingPlan:
+        """The plan of a request from x0: the interface solver with its refinements, warm
+        fallback, finer cold plan and alternate, then SNOPT when allowed."""
+        st = self.settings
         plan = None
         if opts.method in INTERFACE_METHODS:
             plan = self._refined(self._solve_interface(opts, req, x0, kinematic), req, opts)
@@ -1160,6 +1173,7 @@ class DockingOcp:
         solver = self.interface_solver(opts.method)
         t0, c0 = time.perf_counter(), time.process_time()
         iters, ev_t, lin_t, notes, out, plan, best = 0, 0.0, 0.0, [], None, None, None
+        blocked = None
         refined = False
         for k, (frac, restart) in enumerate(self._attempts(req.warm, kinematic, opts.restart)):
             left = (None if opts.time_limit is None
@@ -1195,6 +1209,8 @@ class DockingOcp:
                         best is None or sum(plan.end_error_estimate)
                         < sum(best.end_error_estimate)):
                     best = plan  # the one to refine (see _refined) if none passes
+                if plan.status is PlanStatus.BLOCKED and blocked is None:
+                    blocked = (plan, len(notes))  # (solve's next keep-out round starts from it)
             else:
                 notes.append(label + out.reason)
                 plan = self._make_plan(out.x, req, PLAN_STATUS[out.status],
@@ -1203,6 +1219,11 @@ class DockingOcp:
         if not plan.success and best is not None and best is not plan:
             best.reason = f"{best.reason} (the most accurate of: {'; then '.join(notes)})"
             plan = best
+        elif not plan.success and blocked is not None and plan.status is not PlanStatus.BLOCKED:
+            # a converged plan that passes an obstacle point the slots missed is nearer a
+            # plan than a guess that did not converge: the keep-out rounds re-select from it
+            plan, k = blocked
+            plan.reason = f"{plan.reason} (then: {'; then '.join(notes[k:])})"
         plan.iterations, plan.linalg_time = iters, lin_t
         plan.solve_time = time.perf_counter() - t0
         plan.cpu_time = time.process_time() - c0
@@ -1334,18 +1355,15 @@ class DockingOcp:
     def _shifted_guess(self, last: DockingPlan, z0: np.ndarray, end: np.ndarray):
         """The last plan re-sampled from the point nearest to the new start: warm start."""
         N = self.N
-        # (Drake's PiecewisePolynomial, as the warm starts were always computed: the numpy
-        # evaluation of DockingPlan.states_at is ~1 ms faster but differs in the last bits,
-        # which changes the interior point's iterates on hard re-plans)
-        traj = last.state_trajectory(self.params)
+        zdot = last.knot_rates(self.params)  # (the Hermite polynomial, evaluated in numpy)
         tt = np.linspace(0.0, last.T, 8 * N + 1)
-        pts = traj.vector_values(tt)[:2].T
+        pts = last.states_at(tt, self.params, zdot)[:, :2]
         i = int(np.argmin(np.hypot(*(pts - z0[:2]).T)))
         t_off = float(tt[i])
         T_new = max(last.T - t_off, self.settings.t_min)
         tk = t_off + np.linspace(0.0, 1.0, N + 1) * (last.T - t_off)
-        zg = traj.vector_values(tk).T
-        wg = last.input_trajectory().vector_values(tk).T
+        zg = last.states_at(tk, self.params, zdot)
+        wg = last.inputs_at(tk)
         s_all = np.interp(tk, last.t, last.z[:, S]) - np.interp(t_off, last.t, last.z[:, S])
         zg = np.concatenate([zg, s_all[:, None]], axis=1)
         # move the old end onto the new engagement pose, blending the correction along the plan
