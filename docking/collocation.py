@@ -295,20 +295,24 @@ def _hessian_blocks(Hall, A, Jc0, Jc1, vT, lam, gphi, T, h, Hkk, Hk1, HkT):
     """The knot blocks Hkk (n+1, 14, 14), the (k, k+1) blocks Hk1 (n, 14, 14), the T cross
     terms HkT (n+1, 14); returns HTT. Hall (2n+1, 13, 13): the contracted Hessians at the
     knots, then Mc at the midpoints (of -4 b lam' f(yc)), chained through Jc0, Jc1 and vT."""
+    Mv = np.empty((Jc0.shape[0], NY))
+    _knot_blocks(Hall, Jc0, Jc1, vT, Hkk, Hk1, Mv)
+    return _time_terms(A, Jc0, Jc1, vT, lam, gphi, Mv, T, h, HkT)
+
+
+@_jit
+def _knot_blocks(Hall, Jc0, Jc1, vT, Hkk, Hk1, Mv):
+    """Hkk = the knots' Hessians + Jc0' Mc Jc0 (segment after) + Jc1' Mc Jc1 (segment
+    before), Hk1 = Jc0' Mc Jc1, and Mv = Mc vT (n, 13) for :func:`_time_terms`."""
     n = Jc0.shape[0]
-    b = T * h / 6.0
-    bp, ap = h / 6.0, h / 8.0  # db/dT, da/dT
     Hkk[:] = 0.0
-    Hk1[:] = 0.0
-    HkT[:] = 0.0
     MJ0 = np.empty((NY, NY))
     MJ1 = np.empty((NY, NY))
-    Mv = np.empty(NY)
     for k in range(n + 1):
         for i in range(NY):
             for j in range(NY):
                 Hkk[k, _knot(i), _knot(j)] = Hall[k, i, j]
-    htt = 0.0
+    Hk1[:] = 0.0
     for k in range(n):
         Mc = Hall[n + 1 + k]
         for i in range(NY):
@@ -322,11 +326,9 @@ def _hessian_blocks(Hall, A, Jc0, Jc1, vT, lam, gphi, T, h, Hkk, Hk1, HkT):
                 MJ0[i, j] = s0
                 MJ1[i, j] = s1
                 mv += Mc[i, j] * vT[k, j]
-            Mv[i] = mv
+            Mv[k, i] = mv
         for i in range(NY):
-            ki = _knot(i)
             for j in range(NY):
-                kj = _knot(j)
                 h00 = 0.0
                 h01 = 0.0
                 h11 = 0.0
@@ -334,9 +336,21 @@ def _hessian_blocks(Hall, A, Jc0, Jc1, vT, lam, gphi, T, h, Hkk, Hk1, HkT):
                     h00 += Jc0[k, q, i] * MJ0[q, j]
                     h01 += Jc0[k, q, i] * MJ1[q, j]
                     h11 += Jc1[k, q, i] * MJ1[q, j]
-                Hkk[k, ki, kj] += h00
-                Hkk[k + 1, ki, kj] += h11
-                Hk1[k, ki, kj] = h01
+                Hkk[k, _knot(i), _knot(j)] += h00
+                Hkk[k + 1, _knot(i), _knot(j)] += h11
+                Hk1[k, _knot(i), _knot(j)] = h01
+
+
+@_jit
+def _time_terms(A, Jc0, Jc1, vT, lam, gphi, Mv, T, h, HkT):
+    """HkT (n+1, 14), the knots' cross terms with T (through b = T h / 6, a = T h / 8 and
+    vT), and the returned HTT."""
+    n = Jc0.shape[0]
+    b = T * h / 6.0
+    bp, ap = h / 6.0, h / 8.0  # db/dT, da/dT
+    HkT[:] = 0.0
+    htt = 0.0
+    for k in range(n):
         for j in range(NY):
             la0 = 0.0
             la1 = 0.0
@@ -355,13 +369,12 @@ def _hessian_blocks(Hall, A, Jc0, Jc1, vT, lam, gphi, T, h, Hkk, Hk1, HkT):
                     ga1 += gphi[k, i] * A[k + 1, i, j]
                 jg0 += Jc0[k, i, j] * gphi[k, i]
                 jg1 += Jc1[k, i, j] * gphi[k, i]
-                jm0 += Jc0[k, i, j] * Mv[i]
-                jm1 += Jc1[k, i, j] * Mv[i]
-            kj = _knot(j)
-            HkT[k, kj] += -bp * la0 - 4.0 * bp * jg0 - 4.0 * b * ap * ga0 + jm0
-            HkT[k + 1, kj] += -bp * la1 - 4.0 * bp * jg1 + 4.0 * b * ap * ga1 + jm1
+                jm0 += Jc0[k, i, j] * Mv[k, i]
+                jm1 += Jc1[k, i, j] * Mv[k, i]
+            HkT[k, _knot(j)] += -bp * la0 - 4.0 * bp * jg0 - 4.0 * b * ap * ga0 + jm0
+            HkT[k + 1, _knot(j)] += -bp * la1 - 4.0 * bp * jg1 + 4.0 * b * ap * ga1 + jm1
         for i in range(NY):
-            htt += -8.0 * bp * gphi[k, i] * vT[k, i] + vT[k, i] * Mv[i]
+            htt += -8.0 * bp * gphi[k, i] * vT[k, i] + vT[k, i] * Mv[k, i]
     return htt
 
 

@@ -1216,14 +1216,7 @@ class DockingOcp:
                 plan = self._make_plan(out.x, req, PLAN_STATUS[out.status],
                                        f"{opts.method} did not converge: " + "; then ".join(notes),
                                        opts.method, ev_t)
-        if not plan.success and best is not None and best is not plan:
-            best.reason = f"{best.reason} (the most accurate of: {'; then '.join(notes)})"
-            plan = best
-        elif not plan.success and blocked is not None and plan.status is not PlanStatus.BLOCKED:
-            # a converged plan that passes an obstacle point the slots missed is nearer a
-            # plan than a guess that did not converge: the keep-out rounds re-select from it
-            plan, k = blocked
-            plan.reason = f"{plan.reason} (then: {'; then '.join(notes[k:])})"
+        plan = self._reported(plan, best, blocked, notes)
         plan.iterations, plan.linalg_time = iters, lin_t
         plan.solve_time = time.perf_counter() - t0
         plan.cpu_time = time.process_time() - c0
@@ -1234,6 +1227,23 @@ class DockingOcp:
         elif req.warm:
             self._resume = plan if out.time_limited else None
         self._notes = notes
+        return plan
+
+    @staticmethod
+    def _reported(plan: DockingPlan, best: DockingPlan | None, blocked: tuple | None,
+                  notes: list[str]) -> DockingPlan:
+        """The plan :meth:`_solve_interface` reports when no attempt passed its checks: the
+        most accurate INACCURATE one (to refine), else the first BLOCKED one (a converged plan
+        that passes an obstacle point the slots missed is nearer a plan than a guess that
+        did not converge: solve's keep-out rounds re-select from it), else the last."""
+        if plan.success:
+            return plan
+        if best is not None and best is not plan:
+            best.reason = f"{best.reason} (the most accurate of: {'; then '.join(notes)})"
+            return best
+        if blocked is not None and plan.status is not PlanStatus.BLOCKED:
+            plan, k = blocked
+            plan.reason = f"{plan.reason} (then: {'; then '.join(notes[k:])})"
         return plan
 
     def _refine_first(self, req: _Request) -> bool:

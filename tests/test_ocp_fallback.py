@@ -72,3 +72,29 @@ def test_no_fallback_when_disabled_or_at_the_time_limit(chain, monkeypatch):
                                                                       max_iter=60))
     assert out.status is PlanStatus.ITERATION_LIMIT and out.fallback_status is None
     assert out.iterations == 60
+
+
+def _attempt(status: PlanStatus, reason: str):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(status=status, reason=reason,
+                           success=status is PlanStatus.SUCCESS)
+
+
+def test_a_blocked_plan_is_reported_over_later_guesses_that_did_not_converge():
+    """The first guess converged but passes a point its keep-out slots missed (BLOCKED); the
+    next did not converge: the blocked plan is the one reported (solve's keep-out rounds
+    re-select the slots on its knots), with the later attempt's note; an INACCURATE plan
+    (to refine) and a passing plan take precedence."""
+    blocked = _attempt(PlanStatus.BLOCKED, "passes 0.3 cm inside")
+    last = _attempt(PlanStatus.ITERATION_LIMIT, "no convergence")
+    notes = ["guess at 100% speed: plan rejected: passes 0.3 cm inside",
+             "guess at 50% speed: no convergence in 100 iterations"]
+    out = DockingOcp._reported(last, None, (blocked, 1), notes)
+    assert out is blocked and out.status is PlanStatus.BLOCKED
+    assert "50% speed: no convergence" in out.reason and out.reason.count("0.3 cm") == 1
+    inaccurate = _attempt(PlanStatus.INACCURATE, "collocation error")
+    assert DockingOcp._reported(last, inaccurate, (blocked, 1), notes) is inaccurate
+    ok = _attempt(PlanStatus.SUCCESS, "converged")
+    assert DockingOcp._reported(ok, inaccurate, (blocked, 1), notes) is ok
+    assert DockingOcp._reported(last, None, None, notes) is last
