@@ -41,6 +41,10 @@ log = logging.getLogger(__name__)
 NZ = NX + 1  # outputs of f: the 11 vehicle states and the travelled distance s
 NY = NX + NU  # arguments of f
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(VehicleParams))
+# no fused multiply-adds (GCC contracts a * b + c by default wherever the target has FMA, as
+# every aarch64 CPU does): the same inputs give the same bits on every machine, as numba's
+# kernels (no fastmath) do
+CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 _LOCK = threading.Lock()
 _STATE: dict = {}
 
@@ -227,7 +231,7 @@ def _cache_key() -> str:
     generator = [inspect.getsource(f) for f in (_symbolic_equations, _derivatives, _c_body,
                                                  generate_source)]
     for part in (inspect.getsource(_dyn), *generator, _LOOPS, sympy.__version__,
-                 ",".join(PARAM_NAMES)):
+                 ",".join(PARAM_NAMES), " ".join(CFLAGS)):
         h.update(part.encode())
     return h.hexdigest()[:16]
 
@@ -253,7 +257,7 @@ def _build(cache: Path) -> Path:
         c_file = Path(tmp) / "vehicle.c"
         c_file.write_text(src)
         out = Path(tmp) / "vehicle.so"
-        cmd = [cc, "-O2", "-fPIC", "-shared", "-o", str(out), str(c_file), "-lm"]
+        cmd = [cc, *CFLAGS, "-o", str(out), str(c_file), "-lm"]
         run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         if run.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed: {run.stderr[-2000:]}")
