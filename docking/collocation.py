@@ -30,6 +30,8 @@ from docking.dynamics import (
     FX,
     NU,
     NX,
+    NY,
+    NZ,
     PSI,
     VehicleParams,
     dynamics_components,
@@ -39,8 +41,6 @@ from docking.dynamics import (
 from docking.scalar import Jet
 from models.jit import jit
 
-NZ = NX + 1  # collocation state: the vehicle state and the travelled distance s
-NY = NX + NU  # arguments of f: 11 states and 2 inputs
 NKV = NZ + NU  # variables of one knot: z (12) and w (2)
 # position of the 13 arguments of f among the 14 knot variables (s, index 11, is not one)
 Y_IN_KNOT = np.r_[np.arange(NX), NZ + np.arange(NU)]

@@ -34,12 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from docking import dynamics as _dyn
-from docking.dynamics import NU, NX, VehicleParams
+from docking.dynamics import NU, NX, NY, NZ, VehicleParams
 
 log = logging.getLogger(__name__)
 
-NZ = NX + 1  # outputs of f: the 11 vehicle states and the travelled distance s
-NY = NX + NU  # arguments of f
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(VehicleParams))
 # no fused multiply-adds (GCC contracts a * b + c by default wherever the target has FMA, as
 # every aarch64 CPU does): the same inputs give the same bits on every machine, as numba's

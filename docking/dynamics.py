@@ -40,6 +40,8 @@ from models.vehicle import GRAVITY, VehicleSpec
 
 NX = 11
 NU = 2
+NZ = NX + 1  # the OCP's collocation state: the vehicle state and the travelled distance s
+NY = NX + NU  # arguments of the vehicle equations f: the 11 states and the 2 inputs
 X, Y, PSI, U, V, R, FYR, FYFR, FYFL, DELTA, VDELTA = range(NX)
 VDCMD, FX = range(NU)
 STATE_NAMES = ("x", "y", "psi", "u", "v", "r", "fy_r", "fy_fr", "fy_fl", "delta", "v_delta")

@@ -50,6 +50,7 @@ from docking.dynamics import (
     FYR,
     NU,
     NX,
+    NZ,
     PSI,
     VDCMD,
     VDELTA,
@@ -67,7 +68,6 @@ from models.errors import RlpfDockError
 from models.frames import Pose2, wrap_angle
 from models.vehicle import VehicleSpec
 
-NZ = NX + 1  # collocation state: vehicle state + travelled distance s
 S = NX
 MAX_KNOTS = 400
 KEEPOUT_ROUNDS = 3  # solves with the keep-out slots re-selected on the last plan's knots
