@@ -209,6 +209,45 @@ def test_filter_fuses_nothing_the_targets_prior_gate_excludes():
     assert f.est.n_used == 1
 
 
+def test_a_pallet_the_prior_prefers_to_the_track_makes_every_scan_ambiguous():
+    """The second-pallet fault (campaign seed 125): a pallet 1.2 m beside the target, inside
+    the loose prior's gate (d^2 11.7), started the track while the target was not seen; the
+    target, then seen at prior d^2 3 in scan after scan, was gated out by the track, and the
+    forks went into the neighbour. A detection the track does not take that fits the prior
+    by identity_margin better than the track does is a pallet more likely the target: from
+    its second scan on every scan is ambiguous (the controller stops, then refuses), and the
+    track is not switched. A neighbour that fits the prior worse than the track changes
+    nothing."""
+    X_WT = Pose2(7.8, 0.76, 0.05)
+    sd = (0.3, np.radians(10.0))
+    R = np.diag([0.01 ** 2, 0.01 ** 2, np.radians(0.5) ** 2])
+    target = X_WT.to_array() + np.array([0.0, 0.05, 0.0])
+    neighbour = X_WT.to_array() + np.array([0.06, -1.0, 0.01])
+    f = PalletPoseFilter(X_WT, FilterConfig(), prior_sd=sd)
+    assert f.prior_d2(neighbour, R) < FilterConfig().gate_chi2
+    for k in range(5):  # only the neighbour is seen: it starts the track
+        f.step([(neighbour, R, 1.0)], 0.1 * k)
+    assert f.est.n_used == 5 and f.est.ambiguous_in_row == 0
+    assert f.prior_d2(target, R) + FilterConfig().identity_margin < f._track_prior_d2()
+    f.step([(target, R, 1.0)], 0.6)  # first sight of the target (gated out by the track)
+    assert f.est.ambiguous_in_row == 0 and f.prior_rivals == 1
+    f.step([(neighbour, R, 1.0), (target, R, 1.0)], 0.7)
+    assert f.est.ambiguous_in_row == 1 and f.est.n_used == 5
+    f.step([(neighbour, R, 1.0)], 0.8)  # it stays ambiguous: the identity is in doubt
+    assert f.est.ambiguous_in_row == 2 and f.est.n_used == 5
+    assert abs(f.est.mean[1] - neighbour[1]) < 0.01  # not switched to the target
+    g = PalletPoseFilter(X_WT, FilterConfig(), prior_sd=sd)
+    for k in range(5):  # the track on the target, the neighbour seen beside it
+        g.step([(target, R, 1.0), (neighbour, R, 1.0)], 0.1 * k)
+    assert g.est.n_used == 5 and g.est.n_ambiguous == 0 and g.prior_rivals == 0
+    h = PalletPoseFilter(X_WT, FilterConfig(identity_margin=0.0), prior_sd=sd)
+    for k in range(5):
+        h.step([(neighbour, R, 1.0)], 0.1 * k)
+    for k in range(5, 8):  # the rule switched off: the target is only gated out
+        h.step([(target, R, 1.0)], 0.1 * k)
+    assert h.est.ambiguous_in_row == 0 and h.est.n_rejected == 3
+
+
 def test_a_confirmed_track_takes_camera_band_candidates_inside_its_gate():
     """Bench row2 seed 111: within 1.2 m of the face the as-built target was only a candidate
     of the camera band (PCP 86-89 %) and the track coasted until it was too uncertain to

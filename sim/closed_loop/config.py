@@ -221,6 +221,11 @@ class FilterConfig:
     track_confirm: int = 10  # fused detections after which the track takes a candidate of the
     # laser's camera band (PCP 80-90 %) inside its gate when no accepted detection is there
     # (pose_filter.PalletPoseFilter._track_confirmed); 0: never
+    identity_margin: float = 4.0  # chi^2 (the prior's d^2): a detection the track does not
+    # take, inside the target's prior gate, that fits the prior this much better than the
+    # track does (a likelihood ratio of e^2) is a pallet more likely the target than the one
+    # tracked: from its second such scan on, every scan is ambiguous and the controller stops
+    # and refuses (pose_filter.PalletPoseFilter._prior_rival); 0: never
 
     drift_rate_sd: float = 0.005  # rad/s, prior sd of the odometry's yaw drift rate (gyro
     # bias), estimated as a 4th state: in O the pallet turns about the truck at that rate
@@ -331,6 +336,9 @@ class ClosedLoopConfig:
                         f"{where}: {sec}.{f.name} must be finite and >= 0, got {v}")
         if self.filter.ambiguity_ratio < 1.0:
             raise ClosedLoopConfigError(f"{where}: filter.ambiguity_ratio must be >= 1")
+        if not self.filter.identity_margin >= 0.0:
+            raise ClosedLoopConfigError(f"{where}: filter.identity_margin must be >= 0 (0: off), "
+                                        f"got {self.filter.identity_margin}")
         self.integrator.validate(where)
         return self
 

@@ -96,6 +96,7 @@ class PalletPoseFilter:
         self.scans_seen = 0  # scans with a detection while acquiring
         self.acquired_from: tuple | None = None  # (truck position, target's distance) then
         self.rival_hits = 0  # detections since of another pallet about as near from there
+        self.prior_rivals = 0  # scans with a pallet the prior prefers to the track's
         sd_xy, sd_yaw = prior_sd if prior_sd is not None else (cfg.prior_sd_xy,
                                                                cfg.prior_sd_yaw)
         self.est = PalletEstimate(
@@ -236,6 +237,8 @@ class PalletPoseFilter:
         k, ambiguous = self.associate(pool)
         if self.acquired_from is not None:
             ambiguous = self._rival(pool, k) or ambiguous
+        else:
+            ambiguous = self._prior_rival(pool, k) or ambiguous
         e = self.est
         if ambiguous:
             e.ambiguous_in_row += 1
@@ -263,6 +266,34 @@ class PalletPoseFilter:
             return []
         return [d for d in unconfirmed if self.mahalanobis2(d[0], d[1]) < gate
                 and self.prior_d2(d[0], d[1]) < gate]
+
+    def _prior_rival(self, detections: list, k: int | None) -> bool:
+        """For a named target: a detection the track does not take (not ``k``, or ``k`` when
+        the track's gate rejects it) inside the target's prior gate whose prior d^2 is
+        ``identity_margin`` below the track's own: the track may follow a neighbour that
+        started it while the target was not seen (second-pallet fault, seed 125: a pallet
+        1.2 m beside the target, at prior d^2 11.7, started the track; the target, seen from
+        then on at prior d^2 3, was gated out, and the forks went into the neighbour). From
+        the second such scan on, every scan is ambiguous: the controller stops and refuses
+        (never a switch of the track, which a neighbour seen better must not cause)."""
+        c = self.cfg
+        if c.identity_margin <= 0.0 or self.est.n_used == 0 or self.prior_rivals >= 2:
+            return self.prior_rivals >= 2
+        track = self._track_prior_d2()
+        for j, (z, R, *_) in enumerate(detections):
+            if j == k and self.mahalanobis2(z, R) < c.gate_chi2:
+                continue  # the one the track takes
+            d2 = self.prior_d2(z, R)
+            if d2 < c.gate_chi2 and d2 + c.identity_margin < track:
+                self.prior_rivals += 1
+                break
+        return self.prior_rivals >= 2
+
+    def _track_prior_d2(self) -> float:
+        """The track's d^2 to the target's prior (both covariances)."""
+        nu = self.est.mean - self.prior_mean
+        nu[2] = float(wrap_angle(nu[2]))
+        return float(nu @ np.linalg.solve(self.prior_cov + self.est.cov, nu))
 
     def _rival(self, detections: list, k: int | None) -> bool:
         """For an acquired "nearest pallet": a detection (not the target's ``k``, outside the
