@@ -68,6 +68,13 @@ class DesignSpace:
             return self.nominal
         return self.family.design(dict(design))
 
+    def footprint_model(self, design: Design = ()) -> PalletModel:
+        """A model with the design's footprint (length, width): the nominal where the design
+        sets only searched parameters (they leave the footprint alone), cheap to get."""
+        if {k for k, _ in design} <= set(SEARCHED):
+            return self.nominal
+        return self.model(design)
+
     def segments(self, design: Design = ()) -> np.ndarray:
         """Block outline segments (m, 2, 2) in P of a design at the laser height."""
         segs = self._segments.get(design)

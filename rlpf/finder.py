@@ -370,7 +370,8 @@ class PalletFinder:
             work, cfg, self.sensor.noise.range_sigma, ctx.beam_spacing, self._cluster_link,
             self._min_front_width,
             accept=lambda ln: any(self._opening_centres(ln, m, ctx.beam_spacing)
-                                  for m in self.models), cache=ctx.line_cache)
+                                  for m in self.models), cache=ctx.line_cache,
+            new_only=True)
         ctx.timing["hough"] += time.perf_counter() - t
         ctx.debug["lines"] += lines
         new = [c for c in self._match(grid, lines, ctx) if not any(
@@ -681,13 +682,14 @@ class PalletFinder:
         pr = percentage_of_coupled_points(segs, fit.X_LP, ctx.angles, ctx.tree,
                                           self.coupling_distance, self.sensor.range_max,
                                           footprint=self.sensor.beam_divergence)
-        m = space.model(design)
+        m = space.footprint_model(design)  # the design's model only for its boards
         free = ~ctx.mixed
         band = (cfg.laser_height - cfg.laser_height_tolerance,
                 cfg.laser_height + cfg.laser_height_tolerance,
                 np.sin(np.radians(cfg.laser_tilt_max_deg)))
         conflict, on_boards = free_space_conflicts(segs, fit.X_LP, ctx.points, m, band,
-                                                   self.coupling_distance)
+                                                   self.coupling_distance,
+                                                   lambda: space.model(design))
         conflicts, n_boards = int((conflict & free).sum()), int((on_boards & free).sum())
         in_corridor = int((corridor_points(fit.X_LP, ctx.points, m, cfg.corridor_length,
                                            2 * self.coupling_distance) & free).sum())

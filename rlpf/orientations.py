@@ -128,7 +128,8 @@ def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float =
 
 def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spacing: float,
                           link: float, min_front_width: float, accept=None,
-                          cache: dict | None = None) -> list[FaceLine]:
+                          cache: dict | None = None, new_only: bool = False
+                          ) -> list[FaceLine]:
     """Candidate lines generated per cluster of points, not ranked globally (a pallet's face
     must not lose to the walls and the clutter of a warehouse).
 
@@ -140,7 +141,9 @@ def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spac
     (at least ``MIN_VOTES``, at most ``cfg.hough_min_votes``). At most ``cfg.lines_per_cluster``
     lines per cluster and ``cfg.hough_max_lines`` in all. ``cfg``: a FinderConfig.
     ``cache``: a dict kept across calls on points of one scan with the same ``accept`` (the
-    finder's passes): a cluster of the very same points is not transformed again."""
+    finder's passes): a cluster of the very same points is not transformed again; with
+    ``new_only`` its lines are not returned either (they count towards the cap): the finder's
+    later passes, whose candidates on those lines were matched already."""
     n = len(points)
     if n < 2 * cfg.min_segments:
         return []
@@ -161,6 +164,7 @@ def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spac
                             cfg.hough_min_votes))
         key = pc.tobytes()
         lines = None if cache is None else cache.get(key)
+        cached = lines is not None
         if lines is None:
             lo, hi = pc.min(axis=0) - 3 * res, pc.max(axis=0) + 3 * res
             grid, _ = pixelize(pc, res, (float(lo[0]), float(hi[0])),
@@ -171,8 +175,8 @@ def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spac
             if cache is not None:
                 cache[key] = lines
         for ln in lines:
-            out.append(FaceLine(ln.normal_angle, ln.c, ln.votes, idx[ln.point_indices],
-                                ln.segments))
+            out.append(None if cached and new_only else FaceLine(
+                ln.normal_angle, ln.c, ln.votes, idx[ln.point_indices], ln.segments))
         if len(out) >= cfg.hough_max_lines:
             break
-    return out[:cfg.hough_max_lines]
+    return [ln for ln in out[:cfg.hough_max_lines] if ln is not None]

@@ -19,6 +19,7 @@ breaks; it carries no evidence either way.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,7 +82,8 @@ def percentage_of_coupled_points(segments_P: np.ndarray, X_LP: Pose2, angles: np
 
 def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarray,
                          model: PalletModel, band: tuple[float, float, float],
-                         distance: float) -> tuple[np.ndarray, np.ndarray]:
+                         distance: float, boards_of: Callable[[], PalletModel] | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Masks of the real points that contradict a pallet ``model`` at X_LP, and of those
     that only a grazed board explains.
 
@@ -93,7 +95,9 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
     high as ``band[1] + r * band[2]`` (m; band[2] = sin of the largest tilt), and a point within
     ``distance`` of the outline of a board that the band reaches there may be a board hit: it is
     not a conflict but lands in the second mask (it is just as well explained by blocks deeper
-    than a pallet's: evidence for neither)."""
+    than a pallet's: evidence for neither). ``model`` gives the footprint; ``boards_of``, when
+    given, the model whose boards count, built only if a point needs them (a family design's
+    model is costly to build; its footprint is the nominal's)."""
     n = len(points_L)
     if n == 0:
         return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
@@ -108,8 +112,10 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
     idx = idx[far]
     r = np.hypot(points_L[idx, 0], points_L[idx, 1])
     z_lo, z_hi = band[0] - r * band[2], band[1] + r * band[2]
+    if len(idx) == 0:
+        return out, boards
     on_board = np.zeros(len(idx), dtype=bool)
-    for b in model.boxes:
+    for b in (boards_of() if boards_of is not None else model).boxes:
         if b.kind != "board":
             continue
         reach = (b.z[0] <= z_hi) & (b.z[1] >= z_lo)
