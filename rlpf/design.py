@@ -53,6 +53,8 @@ class DesignSpace:
     _segments: dict = field(default_factory=dict, repr=False)
     _affine_map: tuple | None = field(default=None, repr=False)
     _affine_checked: bool = field(default=False, repr=False)
+    _boards_map: tuple | None = field(default=None, repr=False)  # see boards
+    _boards_checked: bool = field(default=False, repr=False)
     _bank: np.ndarray | None = field(default=None, repr=False)  # the compiled search's
     _moves: np.ndarray | None = field(default=None, repr=False)  # (see _estimate_compiled)
 
@@ -74,6 +76,43 @@ class DesignSpace:
         if {k for k, _ in design} <= set(SEARCHED):
             return self.nominal
         return self.model(design)
+
+    def boards(self, design: Design = ()) -> np.ndarray:
+        """The boards of a design as boxes (k, 6) [x0, x1, y0, y1, z0, z1] in P (m). For a
+        family, an affine function of the searched parameters like the block outlines (fitted
+        on and checked against the designs' models once, ``_fit_boards``): building a design's
+        model costs a millisecond. Otherwise (or where it does not hold) the model's."""
+        if not self._boards_checked:
+            self._boards_checked = True
+            self._boards_map = self._fit_boards() if self.family is not None else None
+        if self._boards_map is None or not {k for k, _ in design} <= set(SEARCHED):
+            return _board_boxes(self.model(design))
+        p0, b, A = self._boards_map
+        d = dict(design)
+        out = b.ravel()
+        for j, k in enumerate(SEARCHED):
+            out = out + (d.get(k, p0[j]) - p0[j]) * A[:, j]
+        return out.reshape(b.shape)
+
+    def _fit_boards(self):
+        rg = self.family.family.ranges
+        p0 = {k: rg[k].lo for k in SEARCHED}  # the models exist within the ranges only
+        b = _board_boxes(self.model(_key(p0)))
+        cols = []
+        for k in SEARCHED:
+            h = rg[k].hi - rg[k].lo
+            d = _board_boxes(self.model(_key({**p0, k: rg[k].hi}))) if h > 1e-9 else b
+            if d.shape != b.shape:
+                return None
+            cols.append((d - b).ravel() / max(h, 1e-9))
+        fit = (np.array([p0[k] for k in SEARCHED]), b, np.stack(cols, axis=1))
+        self._boards_map, self._boards_checked = fit, True
+        for e in self.family.extremes() + [{k: rg[k].lo if j % 2 else rg[k].hi
+                                            for j, k in enumerate(SEARCHED)}]:
+            d = _board_boxes(self.model(_key(e)))
+            if d.shape != b.shape or np.abs(self.boards(_key(e)) - d).max() > AFFINE_TOLERANCE:
+                return None
+        return fit
 
     def segments(self, design: Design = ()) -> np.ndarray:
         """Block outline segments (m, 2, 2) in P of a design at the laser height."""
@@ -270,6 +309,12 @@ class DesignSpace:
         return () if self.family is None else _key({
             "row_depth_outer": self.family.family.ranges["row_depth_outer"].hi,
             "row_depth_middle": self.family.family.ranges["row_depth_middle"].hi})
+
+
+def _board_boxes(model: PalletModel) -> np.ndarray:
+    """The boards of a model as boxes (k, 6) [x0, x1, y0, y1, z0, z1] in P (m)."""
+    return np.array([[*b.x, *b.y, *b.z] for b in model.boxes if b.kind == "board"],
+                    dtype=float).reshape(-1, 6)
 
 
 def _key(p: dict[str, float]) -> Design:

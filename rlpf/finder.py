@@ -682,14 +682,14 @@ class PalletFinder:
         pr = percentage_of_coupled_points(segs, fit.X_LP, ctx.angles, ctx.tree,
                                           self.coupling_distance, self.sensor.range_max,
                                           footprint=self.sensor.beam_divergence)
-        m = space.footprint_model(design)  # the design's model only for its boards
+        m = space.footprint_model(design)  # its boards: space.boards
         free = ~ctx.mixed
         band = (cfg.laser_height - cfg.laser_height_tolerance,
                 cfg.laser_height + cfg.laser_height_tolerance,
                 np.sin(np.radians(cfg.laser_tilt_max_deg)))
         conflict, on_boards = free_space_conflicts(segs, fit.X_LP, ctx.points, m, band,
                                                    self.coupling_distance,
-                                                   lambda: space.model(design))
+                                                   space.boards(design))
         conflicts, n_boards = int((conflict & free).sum()), int((on_boards & free).sum())
         in_corridor = int((corridor_points(fit.X_LP, ctx.points, m, cfg.corridor_length,
                                            2 * self.coupling_distance) & free).sum())

@@ -19,7 +19,6 @@ breaks; it carries no evidence either way.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,7 +81,7 @@ def percentage_of_coupled_points(segments_P: np.ndarray, X_LP: Pose2, angles: np
 
 def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarray,
                          model: PalletModel, band: tuple[float, float, float],
-                         distance: float, boards_of: Callable[[], PalletModel] | None = None
+                         distance: float, board_boxes: np.ndarray | None = None
                          ) -> tuple[np.ndarray, np.ndarray]:
     """Masks of the real points that contradict a pallet ``model`` at X_LP, and of those
     that only a grazed board explains.
@@ -95,9 +94,8 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
     high as ``band[1] + r * band[2]`` (m; band[2] = sin of the largest tilt), and a point within
     ``distance`` of the outline of a board that the band reaches there may be a board hit: it is
     not a conflict but lands in the second mask (it is just as well explained by blocks deeper
-    than a pallet's: evidence for neither). ``model`` gives the footprint; ``boards_of``, when
-    given, the model whose boards count, built only if a point needs them (a family design's
-    model is costly to build; its footprint is the nominal's)."""
+    than a pallet's: evidence for neither). ``model`` gives the footprint and, unless
+    ``board_boxes`` (k, 6) [x0, x1, y0, y1, z0, z1] in P (m) are given, the boards."""
     n = len(points_L)
     if n == 0:
         return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)
@@ -115,13 +113,14 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
     if len(idx) == 0:
         return out, boards
     on_board = np.zeros(len(idx), dtype=bool)
-    for b in (boards_of() if boards_of is not None else model).boxes:
-        if b.kind != "board":
-            continue
-        reach = (b.z[0] <= z_hi) & (b.z[1] >= z_lo)
+    if board_boxes is None:
+        board_boxes = [(*b.x, *b.y, *b.z) for b in model.boxes if b.kind == "board"]
+    for x0, x1, y0, y1, b_z0, b_z1 in board_boxes:
+        reach = (b_z0 <= z_hi) & (b_z1 >= z_lo)
         if not reach.any():
             continue
-        d = point_segment_distance(p_P[idx], _box_outline(*b.x, *b.y))
+        d = point_segment_distance(p_P[idx], _box_outline(float(x0), float(x1), float(y0),
+                                                          float(y1)))
         on_board |= reach & (d <= distance)
     out[idx[~on_board]] = True
     boards[idx[on_board]] = True
