@@ -46,6 +46,7 @@ from rlpf.orientations import FaceLine, find_face_lines_local
 from rlpf.pcp import (
     PcpResult,
     corridor_points,
+    coupled_fractions,
     face_overrun,
     free_space_conflicts,
     percentage_of_coupled_points,
@@ -727,26 +728,26 @@ class PalletFinder:
         cfg = self.config
         space = self.spaces[c.pallet]
         t = time.perf_counter()
-        best, pre = (), None
         track = ctx.geometry.get(c.pallet)
         looks = ([track.geometry()] if track is not None and track.mean else [])
-        for d in looks + space.first_looks():
-            r = percentage_of_coupled_points(space.segments(d), c.X_LP_init, ctx.angles,
-                                             ctx.tree,
-                                             2 * self.coupling_distance, self.sensor.range_max,
-                                             stable_only=False)
-            if pre is None or r.pcp > pre.pcp + 1e-9:
-                best, pre = d, r
+        looks += space.first_looks()
+        figures = coupled_fractions([space.segments(d) for d in looks], c.X_LP_init,
+                                    ctx.angles, ctx.tree, 2 * self.coupling_distance,
+                                    self.sensor.range_max)
+        best, (pcp, n_sim) = looks[0], figures[0]
+        for d, f in zip(looks[1:], figures[1:], strict=True):
+            if f[0] > pcp + 1e-9:
+                best, (pcp, n_sim) = d, f
         ctx.timing["pcp"] += time.perf_counter() - t
-        if pre.n_simulated < cfg.min_simulated_points:
-            c.pcp, c.n_simulated = pre.pcp, pre.n_simulated
-            c.status, c.reason = REJECTED, (f"only {pre.n_simulated} beams would hit the "
+        if n_sim < cfg.min_simulated_points:
+            c.pcp, c.n_simulated = pcp, n_sim
+            c.status, c.reason = REJECTED, (f"only {n_sim} beams would hit the "
                                             f"pallet (< {cfg.min_simulated_points}), not fitted")
             return None
-        if pre.pcp < cfg.pcp_precheck:
-            c.pcp, c.n_simulated = pre.pcp, pre.n_simulated
+        if pcp < cfg.pcp_precheck:
+            c.pcp, c.n_simulated = pcp, n_sim
             c.status, c.reason = REJECTED, (f"template candidate explains only "
-                                            f"{100 * pre.pcp:.0f}% of its simulated points "
+                                            f"{100 * pcp:.0f}% of its simulated points "
                                             f"(< {100 * cfg.pcp_precheck:.0f}%), not fitted")
             return None
         return best

@@ -639,6 +639,38 @@ def design_pass(aff: tuple, moves: np.ndarray, cur: np.ndarray, trials: np.ndarr
     return float(f), bool(changed)
 
 
+@_jit
+def _components(n, pairs, labels):
+    """Connected components of n nodes joined by ``pairs`` (k, 2): union-find with path
+    halving; labels[i] = the smallest node of i's component."""
+    parent = np.arange(n)
+    for k in range(pairs.shape[0]):
+        a, b = pairs[k, 0], pairs[k, 1]
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a < b:
+            parent[b] = a
+        elif b < a:
+            parent[a] = b
+    for i in range(n):
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        labels[i] = r
+
+
+def components(n: int, pairs: np.ndarray) -> np.ndarray:
+    """Compiled connected components (scipy.sparse.csgraph's peer): (n,) labels, each the
+    smallest node of its component."""
+    labels = np.empty(n, dtype=np.int64)
+    _components(int(n), np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2), labels)
+    return labels
+
+
 @contextlib.contextmanager
 def disabled() -> Iterator[None]:
     """Within the block, every caller takes the numpy reference path (the bench's peer row)."""

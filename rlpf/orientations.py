@@ -14,6 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from rlpf import kernels
 from rlpf.pixelize import PixelGrid, pixelize
 
 HOUGH_RHO_SIGMAS = 2.5  # accumulator distance bin >= this many range sigmas (noise spread)
@@ -126,6 +127,22 @@ def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float =
     return kept
 
 
+def point_clusters(points: np.ndarray, link: float, min_size: int) -> list[np.ndarray]:
+    """Indices (ascending) of the clusters of at least ``min_size`` points, points closer than
+    ``link`` (m) joined (scipy's cKDTree pairs; components compiled, ``kernels.components``,
+    or scipy.sparse.csgraph's where the kernels are off), in the order of their labels."""
+    n = len(points)
+    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
+    if kernels.ENABLED:
+        labels = kernels.components(n, pairs)
+    else:
+        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        labels = connected_components(graph, directed=False)[1]
+    order = np.argsort(labels, kind="stable")  # each cluster's indices stay ascending
+    cuts = np.flatnonzero(np.diff(labels[order])) + 1
+    return [c for c in np.split(order, cuts) if len(c) >= min_size]
+
+
 def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spacing: float,
                           link: float, min_front_width: float, accept=None,
                           cache: dict | None = None, new_only: bool = False
@@ -147,13 +164,9 @@ def find_face_lines_local(points: np.ndarray, cfg, range_sigma: float, beam_spac
     n = len(points)
     if n < 2 * cfg.min_segments:
         return []
-    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
     dist = np.hypot(points[:, 0], points[:, 1])
     res = cfg.resolution
-    clusters = [np.flatnonzero(labels == k) for k in np.unique(labels)]
-    clusters = [c for c in clusters if len(c) >= 2 * cfg.min_segments]
+    clusters = point_clusters(points, link, 2 * cfg.min_segments)
     clusters.sort(key=lambda c: (float(dist[c].min()), int(c[0])))
     out: list[FaceLine] = []
     rho = max(1.0, HOUGH_RHO_SIGMAS * range_sigma / res)

@@ -79,6 +79,31 @@ def percentage_of_coupled_points(segments_P: np.ndarray, X_LP: Pose2, angles: np
     return PcpResult(float(coupled.mean()), len(p), int(coupled.sum()), p, coupled, 0, n_depth)
 
 
+def coupled_fractions(designs: list[np.ndarray], X_LP: Pose2, angles: np.ndarray,
+                      tree: cKDTree, noise_distance: float, range_max: float = np.inf
+                      ) -> list[tuple[float, int]]:
+    """(PCP, simulated points) of several block outlines (segments in P each) at one pose,
+    every simulated point counted: ``percentage_of_coupled_points(..., stable_only=False)``'s
+    figures, with one tree query for all (the finder's first looks at a template pose)."""
+    dtheta = beam_spacing(angles)
+    every = np.ones(len(angles), dtype=bool)
+    pts, lims = [], []
+    for segs in designs:
+        a = angles[sector(segs, X_LP, angles, every)]
+        rh, _ = predicted_ranges(segs, X_LP, a)
+        ok = np.isfinite(rh) & (rh <= range_max)
+        a, rh = a[ok], rh[ok]
+        pts.append(np.stack([rh * np.cos(a), rh * np.sin(a)], axis=1))
+        lims.append(np.hypot(noise_distance, rh * dtheta))
+    n = [len(p) for p in pts]
+    if sum(n) == 0 or tree.n == 0:
+        return [(0.0, 0) for _ in designs]
+    limit = np.concatenate(lims)
+    d, _ = tree.query(np.concatenate(pts), k=1, distance_upper_bound=float(limit.max()) + 1e-9)
+    coupled = np.split(d <= limit, np.cumsum(n)[:-1])
+    return [(float(c.mean()), len(c)) if len(c) else (0.0, 0) for c in coupled]
+
+
 def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarray,
                          model: PalletModel, band: tuple[float, float, float],
                          distance: float, board_boxes: np.ndarray | None = None
