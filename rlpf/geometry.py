@@ -218,6 +218,14 @@ def sector(segments_P: np.ndarray, X_LP: Pose2, angles: np.ndarray, valid: np.nd
 
 
 def point_segment_distance(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Distance (m) from each point (n, 2) to the nearest of the segments (m, 2, 2): the
+    compiled kernel when available, else ``point_segment_distance_numpy``."""
+    if kernels.ENABLED and len(segs):
+        return kernels.point_segment_distance(p, segs)
+    return point_segment_distance_numpy(p, segs)
+
+
+def point_segment_distance_numpy(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
     """Distance (m) from each point (n, 2) to the nearest of the segments (m, 2, 2)."""
     a = segs[:, 0]
     e = segs[:, 1] - a

@@ -640,6 +640,32 @@ def design_pass(aff: tuple, moves: np.ndarray, cur: np.ndarray, trials: np.ndarr
 
 
 @_jit
+def _point_segment_distance(p, segs, out):
+    """``rlpf.geometry.point_segment_distance_numpy`` as loops (the same arithmetic)."""
+    for i in range(p.shape[0]):
+        best = np.inf
+        for j in range(segs.shape[0]):
+            ax, ay = segs[j, 0, 0], segs[j, 0, 1]
+            ex, ey = segs[j, 1, 0] - ax, segs[j, 1, 1] - ay
+            ee = max(ex * ex + ey * ey, 1e-18)
+            px, py = p[i, 0] - ax, p[i, 1] - ay
+            t = min(max((px * ex + py * ey) / ee, 0.0), 1.0)
+            dx, dy = px - t * ex, py - t * ey
+            d = dx * dx + dy * dy
+            if d < best:
+                best = d
+        out[i] = np.sqrt(best)
+
+
+def point_segment_distance(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Compiled distance (m) from each point (n, 2) to the nearest of the segments (m, 2, 2)."""
+    out = np.empty(len(p))
+    _point_segment_distance(np.ascontiguousarray(p, dtype=np.float64),
+                            np.ascontiguousarray(segs, dtype=np.float64), out)
+    return out
+
+
+@_jit
 def _components(n, pairs, labels):
     """Connected components of n nodes joined by ``pairs`` (k, 2): union-find with path
     halving; labels[i] = the smallest node of i's component."""
