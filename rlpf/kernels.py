@@ -666,6 +666,63 @@ def point_segment_distance(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
 
 
 @_jit
+def _peak_cells(ti, ci, limit, keep):
+    """Greedy suppression of Hough peaks (strongest first) on a grid of cells: a peak is kept
+    unless a kept one lies in its cell or a neighbouring one (|dt|, |dc| <= 1); at most
+    ``limit``. Indices into keep; returns their number."""
+    nk = 0
+    for j in range(ti.shape[0]):
+        near = False
+        for q in range(nk):
+            k = keep[q]
+            if abs(ti[j] - ti[k]) <= 1 and abs(ci[j] - ci[k]) <= 1:
+                near = True
+                break
+        if near:
+            continue
+        keep[nk] = j
+        nk += 1
+        if nk >= limit:
+            break
+    return nk
+
+
+def peak_cells(ti: np.ndarray, ci: np.ndarray, limit: int) -> np.ndarray:
+    """Compiled suppression of Hough peaks in (theta, rho) cells (``rlpf.orientations``)."""
+    ti = np.ascontiguousarray(ti, dtype=np.int64)
+    keep = np.empty(len(ti), dtype=np.int64)
+    return keep[:_peak_cells(ti, np.ascontiguousarray(ci, dtype=np.int64), int(limit), keep)]
+
+
+@_jit
+def _next_line(near, taken, n_kept, start, min_on):
+    """``rlpf.orientations._next_line`` as loops."""
+    for j in range(start, near.shape[1]):
+        n_on = 0
+        for i in range(near.shape[0]):
+            n_on += near[i, j]
+        if n_on < min_on:
+            continue
+        shared = False
+        for q in range(n_kept):
+            count = 0
+            for i in range(near.shape[0]):
+                count += near[i, j] and taken[i, q]
+            if count > 0.5 * n_on:
+                shared = True
+                break
+        if not shared:
+            return j
+    return -1
+
+
+def next_line(near: np.ndarray, taken: np.ndarray, n_kept: int, start: int, min_on: int
+              ) -> int:
+    """Compiled non-maximum suppression step of ``rlpf.orientations.find_face_lines``."""
+    return int(_next_line(near, taken, int(n_kept), int(start), int(min_on)))
+
+
+@_jit
 def _components(n, pairs, labels):
     """Connected components of n nodes joined by ``pairs`` (k, 2): union-find with path
     halving; labels[i] = the smallest node of i's component."""

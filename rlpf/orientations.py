@@ -55,6 +55,40 @@ def split_segments(t: np.ndarray, gap: float, min_points: int = 2
     return [(float(ts[a]), float(ts[b - 1]), order[a:b]) for a, b in bounds if b - a >= min_points]
 
 
+def _peak_cells(ti: np.ndarray, ci: np.ndarray, limit: int) -> list[int]:
+    """Greedy suppression of Hough peaks (strongest first): a peak is kept unless a kept one
+    lies in its (theta, rho) cell or a neighbouring one; at most ``limit`` (the reference of
+    ``kernels.peak_cells``)."""
+    cells: set[tuple[int, int]] = set()
+    keep: list[int] = []
+    for j in range(len(ti)):
+        a, b = int(ti[j]), int(ci[j])
+        if (a, b) in cells:
+            continue
+        keep.append(j)
+        cells.update((a + da, b + db) for da in (-1, 0, 1) for db in (-1, 0, 1))
+        if len(keep) >= limit:
+            break
+    return keep
+
+
+def _next_line(near: np.ndarray, taken: np.ndarray, n_kept: int, start: int, min_on: int
+               ) -> int:
+    """The first line j >= start (columns of ``near``, points x lines) with at least
+    ``min_on`` points that shares at most half of them with each of the ``n_kept`` lines
+    kept so far (their points: the columns of ``taken``), or -1: the non-maximum suppression
+    of ``find_face_lines`` (the reference of ``kernels.next_line``)."""
+    n_on = near.sum(axis=0)
+    for j in range(start, near.shape[1]):
+        if n_on[j] < min_on:
+            continue
+        on = np.flatnonzero(near[:, j])
+        if n_kept and (np.count_nonzero(taken[on, :n_kept], axis=0) > 0.5 * len(on)).any():
+            continue
+        return j
+    return -1
+
+
 def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float = 0.5,
                     min_votes: int = 5, max_lines: int = 16, tolerance: float = 0.04,
                     gap: float = 0.06, min_segments: int = 2,
@@ -75,31 +109,21 @@ def find_face_lines(grid: PixelGrid, points: np.ndarray, theta_step_deg: float =
     C = L[:, 0] * res + N @ o
     # cheap suppression in (theta, rho) first: a peak's neighbours in the accumulator, found
     # through a grid of cells 2 deg x 2 tolerances
-    cells: set[tuple[int, int]] = set()
-    keep: list[int] = []
     ti = np.floor(L[:, 1] / np.radians(2.0)).astype(int)
     ci = np.floor(C / (2 * tolerance)).astype(int)
-    for j in range(len(L)):
-        a, b = int(ti[j]), int(ci[j])
-        if (a, b) in cells:
-            continue
-        keep.append(j)
-        cells.update((a + da, b + db) for da in (-1, 0, 1) for db in (-1, 0, 1))
-        if len(keep) >= 8 * max_lines:
-            break
+    keep = (kernels.peak_cells(ti, ci, 8 * max_lines) if kernels.ENABLED
+            else _peak_cells(ti, ci, 8 * max_lines))
     L, N, C = L[keep], N[keep], C[keep]
     near = np.abs(points @ N.T - C[None, :]) < tolerance  # (points, lines)
-    n_on = near.sum(axis=0)
     taken = np.zeros((len(points), max_lines), dtype=bool)
-    for j in np.flatnonzero(n_on >= 2 * min_segments):
+    following = kernels.next_line if kernels.ENABLED else _next_line
+    j = -1
+    while (j := following(near, taken, len(kept), j + 1, 2 * min_segments)) >= 0:
         n, c, votes = N[j], C[j], L[j, 2]
         if c < 0:
             n, c = -n, -c
         ang = float(np.arctan2(n[1], n[0]))
         on = np.flatnonzero(near[:, j])
-        # non-maximum suppression: a line sharing most of its points with a stronger one
-        if kept and (np.count_nonzero(taken[on, :len(kept)], axis=0) > 0.5 * len(on)).any():
-            continue
         # the accumulator bin is coarse (1 deg): refine the line on its points by a robust
         # least-squares fit (cv2.fitLine, Huber), then take its points again
         vx, vy, x0, y0 = cv2.fitLine(points[on].astype(np.float32), cv2.DIST_HUBER, 0.0,
