@@ -18,7 +18,6 @@ breaks; it carries no evidence either way.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,24 +139,17 @@ def free_space_conflicts(segments_P: np.ndarray, X_LP: Pose2, points_L: np.ndarr
     on_board = np.zeros(len(idx), dtype=bool)
     if board_boxes is None:
         board_boxes = [(*b.x, *b.y, *b.z) for b in model.boxes if b.kind == "board"]
-    for x0, x1, y0, y1, b_z0, b_z1 in board_boxes:
-        reach = (b_z0 <= z_hi) & (b_z1 >= z_lo)
+    boxes = np.asarray(board_boxes, dtype=float).reshape(-1, 6)
+    outlines = rectangles_to_segments(boxes[:, :4]).reshape(-1, 4, 2, 2)  # one per board
+    for b in range(len(boxes)):
+        reach = (boxes[b, 4] <= z_hi) & (boxes[b, 5] >= z_lo)
         if not reach.any():
             continue
-        d = point_segment_distance(p_P[idx], _box_outline(float(x0), float(x1), float(y0),
-                                                          float(y1)))
+        d = point_segment_distance(p_P[idx], outlines[b])
         on_board |= reach & (d <= distance)
     out[idx[~on_board]] = True
     boards[idx[on_board]] = True
     return out, boards
-
-
-@functools.lru_cache(maxsize=256)
-def _box_outline(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
-    """Outline segments (4, 2, 2) of a plan rectangle (shared: not to be written to)."""
-    segs = rectangles_to_segments([[x0, x1, y0, y1]])
-    segs.flags.writeable = False
-    return segs
 
 
 def corridor_points(X_LP: Pose2, points_L: np.ndarray, model: PalletModel, length: float,
