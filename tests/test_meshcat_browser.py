@@ -321,8 +321,12 @@ def test_simulate_readout_live_and_replay_overlay(browser, tmp_path):
     assert re.search(r"plan #\d+: T [0-9.]+ s \([0-9.]+ left\), J [0-9.]+", live), live
     assert re.search(r"error: lat [+-]\d+\.\d mm, head [+-]\d+\.\d\d deg", live), live
     assert browser.execute_script(CUT_LABELS) == []
-    final = _wait_for(browser, f"const t = ({PANEL_TEXT.removeprefix('return ')}); "
-                               f"return t.includes('phase: {res.controller.phase}') && t")
+    final = _wait_for(  # (the page's last update may arrive after a readout of the same
+        # phase: wait for the one of the run's end, as loaded machines showed)
+        browser, f"const t = ({PANEL_TEXT.removeprefix('return ')}); "
+                 f"const m = /t +([0-9.]+) s \\|/.exec(t); "
+                 f"return t.includes('phase: {res.controller.phase}') && m && "
+                 f"parseFloat(m[1]) >= {res.sim_time - 0.06:.3f} && t")
     t_end = float(re.search(r"t +([0-9.]+) s \|", final)[1])
     assert t_end == pytest.approx(res.sim_time, abs=0.06)
     assert set(_wait_for(browser, "return Object.keys(viewer.scene_tree.find(['target'])"
