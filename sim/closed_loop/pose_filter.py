@@ -25,7 +25,7 @@ better or seen while the target is not (bench row2 seed 86: the track's lateral 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -76,10 +76,8 @@ class PalletEstimate:
         """Own arrays and history list; the history's records (tuples) are shared. (Drake
         copies abstract values around every update: a recursive copy of the growing history
         cost more than the filter.)"""
-        return PalletEstimate(self.mean.copy(), self.cov.copy(), self.stamp, self.n_used,
-                              self.n_rejected, self.last_d2, list(self.history),
-                              self.ambiguous_in_row, self.n_ambiguous, self.reinits,
-                              self.acquired, self.n_track_confirmed)
+        return replace(self, mean=self.mean.copy(), cov=self.cov.copy(),
+                       history=list(self.history))
 
 
 class PalletPoseFilter:
@@ -408,10 +406,7 @@ class PalletFilterSystem(LeafSystem):
 
     def _calc_estimate(self, context, out) -> None:
         e = self.filter_of(context).est
-        out.set_value(PalletEstimate(e.mean.copy(), e.cov.copy(), e.stamp, e.n_used,
-                                     e.n_rejected, e.last_d2, e.history, e.ambiguous_in_row,
-                                     e.n_ambiguous, e.reinits, e.acquired,
-                                     e.n_track_confirmed))
+        out.set_value(replace(e, mean=e.mean.copy(), cov=e.cov.copy()))  # (history shared)
 
     def _update(self, context, state) -> None:
         z = self._z_port.Eval(context)
